@@ -360,6 +360,7 @@ def main(argv: list[str] | None = None) -> int:
     spec = importlib.util.spec_from_file_location("bench_codec", ROOT / "bench" / "codec.py")
     assert spec is not None and spec.loader is not None
     bench_codec: Any = importlib.util.module_from_spec(spec)  # bench/codec.py: the same inputs
+    sys.modules["bench_codec"] = bench_codec  # dataclasses look their module up there
     spec.loader.exec_module(bench_codec)
 
     clouds, source = bench_codec.synthetic_inputs() if args.synthetic else bench_codec.sim_inputs()
