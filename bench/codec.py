@@ -13,7 +13,9 @@ For each error budget (default 1 mm and 5 mm maximum decoded error):
 - draco: compression levels 7 and 10, (a) Draco's own bounding-box quantisation at the coarsest
   bit count whose measured error stays within the budget and (b) the same voxel step as robocloud
   (through `quantization_range`); the ratio is taken against the best Draco variant;
-- zstd: level 19 over the quantised int coordinates + raw colour (a baseline).
+- zstd: level 19 over the quantised int coordinates + raw colour (a baseline);
+- pcl: PCL's octree compression profiles and manual settings (bench/codec_pcl/pcl_bench.py), when
+  libpcl-dev, cmake and g++ are installed (else a note on stderr); `--no-pcl` skips them.
 Geometry bits per point count the header; colour is 8-bit. Errors are measured, as the symmetric
 Hausdorff distance between decoded and input clouds (and point counts must match). Times are the
 median of --repeats runs on one thread (OMP/BLAS threads pinned to 1); the machine is shared.
@@ -307,14 +309,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=7, help="timing repeats (median)")
     ap.add_argument("--budgets-mm", type=float, nargs="+", default=[1.0, 5.0])
     ap.add_argument("--from-json", help="print the table of a saved --json run instead")
+    ap.add_argument("--no-pcl", action="store_true", help="skip PCL's octree profiles")
     args = ap.parse_args(argv)
+    from bench.codec_pcl.pcl_bench import PclBench, print_ratios, ratios_vs_pcl
+
     if args.from_json:
         saved = json.loads(Path(args.from_json).read_text())
         print_table(saved["rows"], saved["ratio_vs_draco"], saved["source"], saved["repeats"],
                     saved["loadavg"])  # fmt: skip
+        if saved.get("ratio_vs_pcl"):
+            print_ratios(saved["ratio_vs_pcl"])
         return 0
     clouds, source = synthetic_inputs() if args.synthetic else sim_inputs()
     budgets = [b / 1e3 for b in args.budgets_mm]
+    pcl = None if args.no_pcl else PclBench.load()  # None (noted) without libpcl-dev/cmake/g++
     rows: list[dict[str, Any]] = []
     for budget in budgets:
         for cloud in clouds:
@@ -323,6 +331,7 @@ def main(argv: list[str] | None = None) -> int:
                 new.append(bench_organized(cloud, budget, args.repeats, "auto"))
             new += bench_draco(cloud, budget, args.repeats)
             new.append(bench_zstd(cloud, budget, max(1, args.repeats // 3)))
+            new += pcl.rows(cloud, budget, args.repeats) if pcl else []
             for r in new:
                 r["budget_mm"] = budget * 1e3
             rows += new
@@ -330,10 +339,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         meta = {"source": source, "repeats": args.repeats, "loadavg": os.getloadavg()}
         best = best_per_input(summary)
-        out = {**meta, "rows": rows, "ratio_vs_draco": summary, "best_vs_targets": best}
+        out = {**meta, "rows": rows, "ratio_vs_draco": summary, "best_vs_targets": best,
+               "ratio_vs_pcl": ratios_vs_pcl(rows)}  # fmt: skip
         print(json.dumps(out, indent=1))
         return 0
     print_table(rows, summary, source, args.repeats, os.getloadavg())
+    if pcl:
+        print_ratios(ratios_vs_pcl(rows))
     return 0
 
 
