@@ -115,9 +115,9 @@ def service(kind: str, url: str, scale: float) -> ServiceConfig:
     """CloudSight's documented polling (first after 5 s, then every 1 s), scaled like the
     simulator's latency; no queueing (concurrency above the test set size)."""
     return ServiceConfig(
-        kind=kind,
+        kind=kind,  # type: ignore[arg-type]
         base_url=url,
-        first_poll_ms=5000 * scale,  # type: ignore[arg-type]
+        first_poll_ms=5000 * scale,
         poll_interval_ms=1000 * scale,
         max_concurrency=500,
     )
