@@ -12,9 +12,10 @@ from typing import Literal, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from lcmtypes.codec import entropy, organized
+from lcmtypes.codec import colour_grid, entropy, organized, quantise
 from lcmtypes.codec.header import (
     FLAG_INVERSE,
+    FLAG_LATTICE,
     FLAG_ORGANIZED,
     MAX_GRID_PIXELS,
     MAX_RESOLUTION_M,
@@ -52,7 +53,7 @@ def encode_organized(
     max_error: float = 1e-3,
     colour_bits: int = 8,
     nonfinite: Literal["reject", "drop"] = "reject",
-    depth_coding: Literal["auto", "inverse", "linear"] = "auto",
+    depth_coding: Literal["auto", "inverse", "linear", "lattice"] = "auto",
 ) -> bytes:
     """Compress the cloud of a depth image on its pixel grid (organized mode).
 
@@ -64,8 +65,12 @@ def encode_organized(
     depth_coding: 'inverse' quantises 1/z uniformly (structured-light and stereo sensors measure
       disparity, so their noise and quantisation are uniform in 1/z; the step still keeps every
       point within max_error), 'linear' quantises z uniformly (better when the budget is coarser
-      than the sensor's depth steps, e.g. close objects at 5 mm); 'auto' codes clouds of up to
-      AUTO_MAX_POINTS both ways and keeps the smaller, larger ones (full frames) inverse.
+      than the sensor's depth steps, e.g. close objects at 5 mm), 'lattice' codes depth that
+      lies on a disparity lattice (1/z = w0 + k·s, detected from the data) as the lattice index
+      where a terrace is deeper than the budget's step and as uniform z steps nearer (falls
+      back to 'inverse' if the depth is not on a lattice); 'auto' uses 'lattice' when the depth
+      is on one, else estimates the inverse and linear codings' sizes and keeps the smaller
+      (clouds over AUTO_MAX_POINTS: inverse).
     decode() returns the points of the kept valid pixels in raster order, in the camera frame.
     """
     if not (MIN_RESOLUTION_M <= max_error <= MAX_RESOLUTION_M):
@@ -117,67 +122,60 @@ def encode_organized(
     zc = z[v0:v1, u0:u1][crop]
     geo = organized.passes(crop)
     choices = []
-    for inverse in [True, False] if depth_coding == "auto" else [depth_coding == "inverse"]:
-        if inverse is False and depth_coding == "auto" and zc.shape[0] > AUTO_MAX_POINTS:
-            continue  # full frames: inverse (a disparity sensor's natural unit)
-        step, units = _quantise_depth(zc, ray, max_error, inverse)
+    for scale, units in _candidates(zc, ray, max_error, depth_coding):
         zq = np.zeros(crop.shape, dtype=np.int64)
         zq[crop] = units
-        scale = organized.DepthScale(step, inverse)
         cost = organized.depth_bits(zq, geo, scale) if depth_coding == "auto" else 0.0
-        choices.append((cost, inverse, step, zq, scale))
+        choices.append((cost, zq, scale))
     choices.sort(key=lambda c: c[0])
     if len(choices) > 1 and choices[1][0] > AUTO_CLEAR_MARGIN * choices[0][0]:
         choices = choices[:1]  # the estimate is clear: code only the winner
-    best: tuple[bytes, float, bool] | None = None
-    for _, inv, st, zq, scale in choices:  # close call: code both, keep the smaller
+    choices = choices[:2]
+    best: tuple[bytes, quantise.DepthScale] | None = None
+    for _, zq, scale in choices:  # close call: code both, keep the smaller
         genc = entropy.RangeEncoder()
         organized.encode_mask(genc, crop)
         organized.encode_depth(genc, zq, geo, scale)
         stream = entropy.words_to_bytes(genc.get_compressed())
         if best is None or len(stream) < len(best[0]):
-            best = (stream, st, inv)
+            best = (stream, scale)
     assert best is not None
-    geom, step, inverse = best
+    geom, scale = best
     colour = b""
     if cols is not None:
         cenc = entropy.RangeEncoder()
-        planes, cm = organized.colour_planes(cols[v0:v1, u0:u1], bits)
-        luma, chroma = organized.colour_model(1 << bits), organized.colour_model(cm)
-        organized.encode_colour(cenc, planes[0], geo, 1 << bits, luma)
-        for plane in planes[1:]:
-            organized.encode_colour(cenc, plane, geo, cm, chroma)
+        planes = colour_grid.colour_planes(cols[v0:v1, u0:u1], bits)
+        colour_grid.encode_colour(cenc, planes, geo, bits)
         colour = entropy.words_to_bytes(cenc.get_compressed())
     n = int(crop.sum())
     grid = Grid(z.shape[1], z.shape[0], u0, v0, u1 - u0, v1 - v0, fx, fy, cx, cy)
-    flags = FLAG_ORGANIZED | (FLAG_INVERSE if inverse else 0)
-    head = Header(flags, bits, 0, step, (0.0, 0.0, 0.0), n, n, len(geom) // 4,
+    flags = FLAG_ORGANIZED | (FLAG_INVERSE if scale.inverse else 0)
+    origin = (0.0, 0.0, 0.0)
+    if scale.lattice is not None:
+        flags |= FLAG_LATTICE
+        origin = (scale.lattice[0], scale.lattice[1], float(scale.lattice[2]))
+    head = Header(flags, bits, 0, scale.step, origin, n, n, len(geom) // 4,
                   len(colour) // 4, grid)  # fmt: skip
     body = geom + colour
     return head.pack(body) + body
 
 
-def _quantise_depth(
-    z: F64, ray: F64, max_error: float, inverse: bool
-) -> tuple[float, npt.NDArray[np.int64]]:
-    """(step, integer units) so that |z − dequantised z| · |ray| ≤ max_error for every pixel."""
-    if inverse:
-        step = 2.0 * max_error / float((ray * z * z).max())  # first-order: dz = z² d(1/z)
-    else:
-        step = 2.0 * max_error / float(ray.max())
-    for _ in range(8):  # verify exactly in float64; shrink the step if rounding overshoots
-        units = np.rint(1.0 / (z * step) if inverse else z / step).astype(np.int64)
-        if int(units.min()) < 1 or int(units.max()) >= organized.MAX_DEPTH_UNITS:
-            raise CodecError(
-                f"depth range {float(z.min()):.4g}..{float(z.max()):.4g} m cannot be coded at "
-                f"max_error {max_error} m"
-            )
-        back = 1.0 / (units * step) if inverse else units * step
-        err = float((np.abs(back - z) * ray).max())
-        if err <= max_error:
-            return step, units
-        step *= 0.999 * max_error / err
-    raise CodecError("depth quantisation did not meet max_error")  # unreachable in practice
+def _candidates(
+    z: F64, ray: F64, max_error: float, coding: str
+) -> list[tuple[quantise.DepthScale, npt.NDArray[np.int64]]]:
+    """The depth quantisations to consider for `coding` (see encode_organized)."""
+    out = []
+    if coding in ("auto", "lattice"):
+        lat = quantise.find_lattice(z)
+        got = None if lat is None else quantise.quantise_lattice(z, ray, max_error, lat)
+        if got is not None:  # within ~1 % of the best of all codings on every bench input
+            return [got]
+    if coding in ("auto", "lattice", "inverse"):
+        out.append(quantise.quantise_uniform(z, ray, max_error, True))
+        if coding != "auto" or z.shape[0] > AUTO_MAX_POINTS:
+            return out  # full frames: inverse (a disparity sensor's natural unit)
+    out.append(quantise.quantise_uniform(z, ray, max_error, False))
+    return out
 
 
 def decode_grid(head: Header, body: memoryview) -> tuple[F64, U8 | None]:
@@ -188,17 +186,14 @@ def decode_grid(head: Header, body: memoryview) -> tuple[F64, U8 | None]:
     gdec = entropy.RangeDecoder(entropy.bytes_to_words(body[:split]))
     crop = organized.decode_mask(gdec, (g.hc, g.wc), head.n_points)
     geo = organized.passes(crop)
-    scale = organized.DepthScale(head.resolution, bool(head.flags & FLAG_INVERSE))
+    lattice = None
+    if head.flags & FLAG_LATTICE:
+        lattice = (head.origin[0], head.origin[1], int(head.origin[2]))
+    scale = quantise.DepthScale(head.resolution, bool(head.flags & FLAG_INVERSE), lattice)
     zq = organized.decode_depth(gdec, crop.shape, geo, scale)
     vv, uu = np.nonzero(crop)
     pix = np.flatnonzero(crop)
-    units = zq.ravel()[pix]
-    if head.flags & FLAG_INVERSE:
-        if units.shape[0] and int(units.min()) < 1:
-            raise CodecError("corrupt depth stream: zero inverse depth")
-        z = 1.0 / (units * head.resolution)
-    else:
-        z = units * head.resolution
+    z = scale.depth(zq.ravel()[pix])
     points = np.stack(
         [(uu + g.u0 - g.cx) / g.fx * z, (vv + g.v0 - g.cy) / g.fy * z, z], axis=1
     ).astype(np.float64)
@@ -211,10 +206,6 @@ def decode_grid(head: Header, body: memoryview) -> tuple[F64, U8 | None]:
     shift = 8 - bits
     half = (1 << shift) >> 1
     colours = np.empty((points.shape[0], 3), dtype=np.uint8)
-    cm = 1 << bits  # chroma planes are mod 2**bits too (organized.colour_planes)
-    luma, chroma = organized.colour_model(1 << bits), organized.colour_model(cm)
-    planes = [organized.decode_colour(cdec, crop.shape, geo, 1 << bits, luma)[pix]]
-    for _ in range(2):
-        planes.append(organized.decode_colour(cdec, crop.shape, geo, cm, chroma)[pix])
-    colours[:] = (organized.rgb_from_planes(planes, bits) << shift) | half
+    planes = [p[pix] for p in colour_grid.decode_colour(cdec, crop.shape, geo, bits)]
+    colours[:] = (colour_grid.rgb_from_planes(planes, bits) << shift) | half
     return points, colours

@@ -22,7 +22,9 @@ With FLAG_ORGANIZED (the pixel-grid mode, see organized.py) a 44-byte extension 
     u0, v0        u16  top-left pixel of the valid pixels' bounding box
     wc, hc        u16  size of that box
     fx, fy, cx, cy 4f64 pinhole intrinsics, pixels
-and `resolution` is the depth quantisation step (metres), `depth` 0 and `origin` zero.
+and `resolution` is the depth quantisation step (metres), `depth` 0 and `origin` zero, except
+with FLAG_LATTICE (quantise.py's lattice quantiser): origin = (w0 1/m, s 1/m, t_c) and
+`resolution` the z step of the near part.
 """
 
 from __future__ import annotations
@@ -35,13 +37,15 @@ from dataclasses import dataclass
 from lcmtypes.errors import CodecError
 
 MAGIC = b"RCPC"
-VERSION = 1
+VERSION = 2  # 2: lattice depth quantiser, inter-channel colour prediction (organized)
 MAX_DEPTH = 21  # 3 × 21 bits of Morton code fit an unsigned 64-bit integer
 
 FLAG_UNIQUE = 0x01  # every voxel holds exactly one point: no multiplicity stream
 FLAG_ORGANIZED = 0x02  # pixel-grid mode: mask + depth image instead of an octree
 FLAG_INVERSE = 0x04  # organized mode: `resolution` is a step of 1/z (1/m), not of z
-KNOWN_FLAGS = FLAG_UNIQUE | FLAG_ORGANIZED | FLAG_INVERSE
+FLAG_LATTICE = 0x08  # organized mode: depth on a disparity lattice, origin = (w0, s, t_c)
+KNOWN_FLAGS = FLAG_UNIQUE | FLAG_ORGANIZED | FLAG_INVERSE | FLAG_LATTICE
+MAX_LATTICE_UNITS = 1 << 21  # t_c of the lattice quantiser (quantise.py)
 MAX_GRID_PIXELS = 1 << 24  # bounding box of an organized payload: 16 M pixels
 GRID_BYTES_PER_PIXEL = 24  # decoder working memory per box pixel (mask + int64 planes)
 
@@ -89,6 +93,14 @@ def _parse_grid(data: bytes, n_points: int) -> Grid:
     if not all(math.isfinite(x) for x in (g.fx, g.fy, g.cx, g.cy)) or min(g.fx, g.fy) <= 0:
         raise CodecError(f"bad intrinsics fx={g.fx} fy={g.fy} cx={g.cx} cy={g.cy}")
     return g
+
+
+def _check_lattice(flags: int, origin: tuple[float, float, float]) -> None:
+    if not flags & FLAG_ORGANIZED or flags & FLAG_INVERSE:
+        raise CodecError(f"flags 0x{flags:02x}: the lattice flag needs organized, not inverse")
+    w0, s, tc = origin
+    if not (w0 > 0 and s > 0 and tc == int(tc) and 1 <= tc <= MAX_LATTICE_UNITS):
+        raise CodecError(f"bad depth lattice w0={w0!r} s={s!r} t_c={tc!r}")
 
 
 @dataclass(frozen=True)
@@ -155,6 +167,8 @@ def parse(data: bytes, *, max_points: int, max_output_bytes: int) -> tuple[Heade
         )
     if not all(math.isfinite(o) for o in origin):
         raise CodecError(f"non-finite origin {origin}")
+    if flags & FLAG_LATTICE:
+        _check_lattice(flags, origin)
     if n_voxels > n_points or (n_points > 0) != (n_voxels > 0):
         raise CodecError(f"inconsistent counts: {n_voxels} voxels for {n_points} points")
     if not flags & FLAG_ORGANIZED and n_voxels > 8**depth:

@@ -7,13 +7,12 @@ or z, always within `max_error` of each pixel's back-projection) and calls these
 Streams, all vectorised (no per-pixel Python):
 - mask: the valid pixels inside their bounding box (`encode_mask`: one run, or interlaced rows
   with context-coded bits);
-- each plane (quantised depth, then G, R−G, B−G) interlaced: rows 0, 8, 16, … first as a
+- each plane (quantised depth; colour in colour_grid.py) interlaced: rows 0, 8, 16, … first as a
   left-to-right delta chain; then rows 4 mod 8, 2 mod 4 and the odd rows, each pass at once,
   predicted from the already-decoded pixels `d` rows above and below. Depth is predicted from
   the pixel above, the residual's sign aligned with (below − above) and |below − above| as the
   context, so a pixel on the same disparity terrace as a neighbour costs a fraction of a bit.
-  Colour is predicted from six neighbours (edge-directed across clear edges), local activity
-  as the context.
+  Colour planes are coded by colour_grid.py on the same passes.
 """
 
 from __future__ import annotations
@@ -24,77 +23,19 @@ import numpy as np
 import numpy.typing as npt
 
 from lcmtypes.codec import entropy
+from lcmtypes.codec.quantise import MAX_DEPTH_UNITS, N_ZBUCKETS, DepthScale
 from lcmtypes.errors import CodecError
 
 IntArr = npt.NDArray[np.int64]
 BoolArr = npt.NDArray[np.bool_]
 ESC = 255  # depth residual alphabet: zigzag 0..254, 255 = escape to a raw value
 RUN_ESC = 255
-MAX_DEPTH_UNITS = 1 << 22
 _DIFF_EDGES = np.array([1, 2, 3, 5, 9, 17])  # |below − above| buckets 0..6
-_CACT_EDGES = np.array([3, 6, 12, 24])  # colour activity buckets with 6 neighbours, 0..4
-_CDIFF_EDGES = np.array([3, 9])  # colour |above − below| buckets with 2 neighbours, 0..2
 N_DEPTH_CTX = 11  # base: 2 (left neighbour adjacent or not); passes: 7 diff buckets, 1-sided, chain
-EDGE_T = 4  # colour: use the directional predictor only across a clear edge (sensor noise ≈ 3)
-N_COLOUR_CTX = 10  # chain, 5 six-neighbour activity buckets, 3 two-neighbour buckets, 1-sided
-
-
-def colour_prior(m: int) -> npt.NDArray[np.float64]:
-    """A two-sided geometric prior (total weight 32) on colour residuals mod m."""
-    r = np.arange(m)
-    signed = np.minimum(r, m - r)
-    p: npt.NDArray[np.float64] = np.exp2(-signed / max(1.0, m / 64))
-    return 32.0 * p / float(p.sum())
-
-
-N_ZBUCKETS = 8  # half-octave depth buckets from 0.5 m: noise and terraces scale with z²
 
 
 def depth_model() -> entropy.AdaptiveModel:
     return entropy.AdaptiveModel(N_DEPTH_CTX * N_ZBUCKETS, ESC + 1)
-
-
-@dataclass(frozen=True)
-class DepthScale:
-    """How integer depth units map to metres: z = units · step, or 1 / (units · step)."""
-
-    step: float
-    inverse: bool
-
-    def bucket(self, units: IntArr) -> IntArr:
-        u = np.maximum(units, 1).astype(np.float64)
-        z = 1.0 / (u * self.step) if self.inverse else u * self.step
-        b = np.floor(2.0 * np.log2(np.maximum(z, 1e-6) / 0.5))
-        out: IntArr = np.clip(b, 0, N_ZBUCKETS - 1).astype(np.int64)
-        return out
-
-
-def colour_model(m: int) -> entropy.AdaptiveModel:
-    """A model for residuals mod m over all passes (statistics carry from pass to pass)."""
-    smooth = entropy.wrapped_laplace(m)
-    return entropy.AdaptiveModel(
-        N_COLOUR_CTX, m, prior=colour_prior(m), smoother=smooth, smooth_below=1000.0
-    )
-
-
-def colour_planes(rgb: npt.NDArray[np.uint8], bits: int) -> tuple[list[IntArr], int]:
-    """(G, R − G + M/2, B − G + M/2) mod M at `bits` per channel, M = 2**bits: the sensor's
-    luminance noise and shading are shared by the channels, the chroma planes keep little of
-    them (and sit mid-range for greyish colours, away from the wrap). Returns the planes and
-    the chroma modulus (M: every plane codes in the same alphabet)."""
-    q = (rgb >> np.uint8(8 - bits)).astype(np.int64)
-    m = 1 << bits
-    g = q[..., 1]
-    return [g, (q[..., 0] - g + m // 2) % m, (q[..., 2] - g + m // 2) % m], m
-
-
-def rgb_from_planes(planes: list[IntArr], bits: int) -> IntArr:
-    """Inverse of `colour_planes`, (N, 3) ints."""
-    m = 1 << bits
-    g = planes[0] % m
-    r = (planes[1] - m // 2 + g) % m
-    b = (planes[2] - m // 2 + g) % m
-    return np.stack([r, g, b], axis=1)
 
 
 @dataclass(frozen=True)
@@ -160,8 +101,6 @@ def _unzigzag(u: IntArr) -> IntArr:
 
 # |below − above| → context bucket, as lookup tables (values capped at the last entry)
 _DEPTH_LUT = np.searchsorted(_DIFF_EDGES, np.arange(18), side="right") + 2
-_CACT_LUT = np.searchsorted(_CACT_EDGES, np.arange(32), side="right") + 1
-_CDIFF_LUT = np.searchsorted(_CDIFF_EDGES, np.arange(16), side="right") + 6
 
 
 def _depth_model(p: _Pass, flat: IntArr) -> tuple[IntArr, IntArr, IntArr]:
@@ -178,31 +117,6 @@ def _depth_model(p: _Pass, flat: IntArr) -> tuple[IntArr, IntArr, IntArr]:
     return ctx, np.where(p.up_ok, up, np.where(p.dn_ok, dn, 0)), sign
 
 
-def _colour_model(p: _Pass, flat: npt.NDArray[np.int16]) -> tuple[IntArr, IntArr]:
-    """(context, prediction) of every pixel of a colour pass; `flat` is the int16 plane."""
-    n = p.idx.shape[0]
-    if p.d == 0:
-        return np.zeros(n, np.int64), np.zeros(n, np.int64)
-    up, dn = flat[p.up], flat[p.dn]
-    ctx = np.where(p.both, _CDIFF_LUT[np.minimum(np.abs(up - dn), 15)], 9)
-    pred = np.where(p.both, (up + dn + 1) >> 1, np.where(p.up_ok, up, np.where(p.dn_ok, dn, 0)))
-    k = p.k6
-    if k.shape[0]:  # smooth interior: weighted mean of 6 neighbours averages the sensor noise
-        u, d = up[k], dn[k]
-        ul, ur, dl, dr = flat[p.u6 - 1], flat[p.u6 + 1], flat[p.d6 - 1], flat[p.d6 + 1]
-        sv, s1, s2 = u + d, ul + dr, ur + dl
-        dv, d1, d2 = np.abs(u - d), np.abs(ul - dr), np.abs(ur - dl)
-        m12 = np.minimum(d1, d2)
-        best = np.minimum(dv, m12)
-        pair = np.where(dv <= m12, sv, np.where(d1 <= d2, s1, s2))  # edge-directed pair sum
-        edge = np.maximum(dv, np.maximum(d1, d2)) > 2 * best + EDGE_T
-        pred[k] = np.where(edge, (pair + 1) >> 1, (2 * sv + s1 + s2 + 4) >> 3)
-        act = dv + np.abs(ul - ur) + np.abs(dl - dr) + np.abs(ul - dl)
-        ctx[k] = _CACT_LUT[np.minimum(act, 31)]
-    ctx[p.fallback] = 0
-    return ctx, pred.astype(np.int64)
-
-
 def encode_depth(enc: object, plane: IntArr, geo: list[_Pass], scale: DepthScale) -> None:
     """Code the quantised depth `plane` (ints in 1..2**22) on the pixels of the passes `geo`."""
     model = depth_model()
@@ -210,7 +124,7 @@ def encode_depth(enc: object, plane: IntArr, geo: list[_Pass], scale: DepthScale
     for p in geo:
         v = flat[p.idx]
         ctx, pred, sign = _depth_model(p, flat)
-        if p.d and not scale.inverse:  # inverse units are already uniform in noise
+        if p.d and scale.z_buckets:  # inverse / lattice units are already uniform in noise
             ctx = ctx + N_DEPTH_CTX * scale.bucket(pred)
         res = (v - pred) * sign
         res[p.fallback] = np.diff(v[p.fallback], prepend=0)
@@ -228,7 +142,7 @@ def depth_bits(plane: IntArr, geo: list[_Pass], scale: DepthScale) -> float:
     for p in geo:
         v = flat[p.idx]
         ctx, pred, sign = _depth_model(p, flat)
-        if p.d and not scale.inverse:
+        if p.d and scale.z_buckets:
             ctx = ctx + N_DEPTH_CTX * scale.bucket(pred)
         res = (v - pred) * sign
         res[p.fallback] = np.diff(v[p.fallback], prepend=0)
@@ -259,7 +173,7 @@ def decode_depth(
     model = depth_model()
     for p in geo:
         ctx, pred, sign = _depth_model(p, flat)
-        if p.d and not scale.inverse:  # inverse units are already uniform in noise
+        if p.d and scale.z_buckets:  # inverse / lattice units are already uniform in noise
             ctx = ctx + N_DEPTH_CTX * scale.bucket(pred)
         u = entropy.decode(dec, ctx, model).astype(np.int64)
         esc = u == ESC
@@ -271,34 +185,6 @@ def decode_depth(
             raise CodecError("corrupt depth stream: decoded depth out of range")
         flat[p.idx] = v
     return flat.reshape(shape)
-
-
-def encode_colour(
-    enc: object, plane: IntArr, geo: list[_Pass], m: int, model: entropy.AdaptiveModel
-) -> None:
-    """Code one colour plane (ints in 0..m − 1, m a power of 2) on the pixels of `geo`."""
-    flat = plane.ravel().astype(np.int16)
-    for p in geo:
-        v = flat[p.idx]
-        ctx, pred = _colour_model(p, flat)
-        res = (v - pred) & (m - 1)
-        chain: IntArr = v[p.fallback].astype(np.int64)
-        res[p.fallback] = np.diff(chain, prepend=0) & (m - 1)
-        entropy.encode(enc, res, ctx, model)
-
-
-def decode_colour(
-    dec: object, shape: tuple[int, int], geo: list[_Pass], m: int, model: entropy.AdaptiveModel
-) -> IntArr:
-    """Mirror of `encode_colour`; returns the flat plane."""
-    flat = np.zeros(shape[0] * shape[1], dtype=np.int16)
-    for p in geo:
-        ctx, pred = _colour_model(p, flat)
-        res = entropy.decode(dec, ctx, model).astype(np.int64)
-        v = (pred + res) & (m - 1)
-        v[p.fallback] = np.cumsum(res[p.fallback]) & (m - 1)
-        flat[p.idx] = v
-    return flat.astype(np.int64)
 
 
 def _encode_runs(enc: object, mask: BoolArr) -> None:

@@ -54,7 +54,8 @@ def test_good_payload_decodes() -> None:
     ("changes", "message"),
     [
         ({"magic": b"XXXX"}, "magic"),
-        ({"version": 2}, "unknown codec version 2"),
+        ({"version": 3}, "unknown codec version 3"),
+        ({"version": 1}, "unknown codec version 1"),
         ({"flags": 0x80}, "unknown flags"),
         ({"colour_bits": 9}, "colour bit depth"),
         ({"depth": 40}, "depth"),

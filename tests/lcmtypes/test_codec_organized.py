@@ -145,7 +145,141 @@ def test_auto_depth_coding_keeps_the_smaller() -> None:
     mask = FRAME.ids > 0
     sizes = {
         c: len(encode_organized(FRAME.depth, None, intrinsics=K, mask=mask, max_error=5e-3,
-                                depth_coding=c))  # type: ignore[arg-type]
+                                depth_coding=c))
         for c in ("auto", "inverse", "linear")
     }  # fmt: skip
     assert sizes["auto"] == min(sizes["inverse"], sizes["linear"])
+
+
+FB = 39.375  # focal length × baseline, px·m (a Kinect-like disparity sensor)
+
+
+def _on_lattice(depth: npt.NDArray[np.floating], subpixel: int = 8) -> npt.NDArray[np.float32]:
+    """`depth` as a disparity sensor reports it: disparity fb/z rounded to 1/subpixel px."""
+    d = np.where(depth > 0, FB / np.where(depth > 0, depth, 1.0), 0.0)
+    k = np.rint(d * subpixel)
+    return np.where(k > 0, FB / np.maximum(k, 1) * subpixel, 0.0).astype(np.float32)
+
+
+LATTICE_DEPTH = _on_lattice(FRAME.depth)
+
+
+@pytest.mark.parametrize("max_error", [1e-3, 5e-3, 0.05])
+def test_lattice_depth_round_trip_and_is_smaller(max_error: float) -> None:
+    from lcmtypes.codec.header import FLAG_LATTICE
+
+    data = encode_organized(LATTICE_DEPTH, FRAME.color, intrinsics=K, max_error=max_error)
+    assert data[5] & FLAG_LATTICE  # auto found the lattice
+    pts, cols = decode(data)
+    ref = _reference(LATTICE_DEPTH, None)
+    assert pts.shape == ref.shape
+    assert np.linalg.norm(pts - ref, axis=1).max() <= max_error
+    assert cols is not None
+    np.testing.assert_array_equal(cols, FRAME.color[LATTICE_DEPTH > 0])
+    inverse = encode_organized(
+        LATTICE_DEPTH, None, intrinsics=K, max_error=max_error, depth_coding="inverse"
+    )
+    lattice = encode_organized(
+        LATTICE_DEPTH, None, intrinsics=K, max_error=max_error, depth_coding="lattice"
+    )
+    assert len(lattice) < len(inverse)
+
+
+def test_lattice_falls_back_when_depth_is_off_the_lattice() -> None:
+    from lcmtypes.codec.header import FLAG_INVERSE, FLAG_LATTICE
+
+    off = LATTICE_DEPTH.copy()
+    off[60, 80] *= 1.0003  # one pixel off its terrace
+    data = encode_organized(off, None, intrinsics=K, max_error=1e-3, depth_coding="lattice")
+    assert not data[5] & FLAG_LATTICE and data[5] & FLAG_INVERSE
+    pts, _ = decode(data)
+    assert np.linalg.norm(pts - _reference(off, None), axis=1).max() <= 1e-3
+    # the synthetic frame's depth (1 mm z steps) is no disparity lattice either
+    assert not encode_organized(FRAME.depth, None, intrinsics=K)[5] & FLAG_LATTICE
+
+
+def _rewrite(data: bytes, **changes: float | int) -> bytes:
+    import struct
+    import zlib
+
+    fmt = struct.Struct("<4sBBBBd3dIIIIII")
+    names = ["magic", "version", "flags", "colour_bits", "depth", "resolution", "w0", "s", "tc"]
+    names += ["n_points", "n_voxels", "geom_words", "colour_words", "crc", "reserved"]
+    fields = dict(zip(names, fmt.unpack_from(data), strict=True))
+    fields.update(changes)
+    body = data[HEADER_BYTES + 44 :]
+    fields["crc"] = zlib.crc32(body)
+    return fmt.pack(*fields.values()) + data[HEADER_BYTES : HEADER_BYTES + 44] + body
+
+
+LATTICE_GOOD = encode_organized(LATTICE_DEPTH, FRAME.color, intrinsics=K, max_error=5e-3)
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"w0": 0.0}, "bad depth lattice"),
+        ({"s": -1e-3}, "bad depth lattice"),
+        ({"tc": 0.0}, "bad depth lattice"),
+        ({"tc": 2.5}, "bad depth lattice"),
+        ({"tc": 2.0**30}, "bad depth lattice"),
+        ({"flags": 0x02 | 0x04 | 0x08}, "lattice flag"),
+        ({"flags": 0x08, "w0": 0.0, "s": 0.0, "tc": 0.0}, "lattice flag"),
+        ({"resolution": 0.5, "tc": 1.0}, "depth units beyond the camera"),
+    ],
+)
+def test_malformed_lattice_headers_are_codec_errors(
+    changes: dict[str, float | int], message: str
+) -> None:
+    decode(_rewrite(LATTICE_GOOD))  # the rewrite itself keeps a good payload good
+    with pytest.raises(CodecError, match=message):
+        decode(_rewrite(LATTICE_GOOD, **changes))
+
+
+def test_bad_inter_channel_factor_is_a_codec_error() -> None:
+    from lcmtypes.codec import entropy
+    from lcmtypes.codec.colour_grid import ALPHA_MAX
+
+    enc = entropy.RangeEncoder()
+    entropy.encode_raw(enc, np.array([2 * ALPHA_MAX + 5, 0]))
+    dec = entropy.RangeDecoder(enc.get_compressed())
+    from lcmtypes.codec.colour_grid import decode_colour
+    from lcmtypes.codec.organized import passes
+
+    with pytest.raises(CodecError, match="inter-channel factors"):
+        decode_colour(dec, (4, 4), passes(np.ones((4, 4), bool)), 8)
+
+
+@pytest.mark.parametrize("bits", [1, 4, 8])
+def test_inter_channel_prediction_round_trips_any_colours(bits: int) -> None:
+    rng = np.random.default_rng(bits)
+    shade = rng.uniform(0.2, 1.0, FRAME.depth.shape)[..., None]
+    albedo = np.array([0.9, 0.4, 0.7])
+    noise = rng.normal(0, 3, FRAME.depth.shape)[..., None]
+    rgb = np.clip(albedo * shade * 255 + noise, 0, 255).astype(np.uint8)
+    rgb[:10] = rng.integers(0, 256, (10, *rgb.shape[1:]), dtype=np.uint8)  # and pure noise
+    data = encode_organized(LATTICE_DEPTH, rgb, intrinsics=K, colour_bits=bits)
+    _, cols = decode(data)
+    assert cols is not None
+    kept = rgb[LATTICE_DEPTH > 0].astype(int)
+    assert np.abs(cols.astype(int) - kept).max() <= (1 << (8 - bits)) // 2
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(min_value=0, max_value=2**31), n=st.integers(min_value=1, max_value=8))
+@pytest.mark.timeout(120)
+def test_fuzz_lattice_payloads(seed: int, n: int) -> None:
+    import zlib
+
+    rng = np.random.default_rng(seed)
+    buf = bytearray(LATTICE_GOOD)
+    for _ in range(n):
+        pos = int(rng.integers(HEADER_BYTES + 44 if seed % 4 else 0, len(buf)))
+        buf[pos] = int(rng.integers(0, 256))
+    body_at = HEADER_BYTES + 44
+    buf[56:60] = zlib.crc32(bytes(buf[body_at:])).to_bytes(4, "little")
+    try:
+        pts, _ = decode(bytes(buf), max_points=100_000)
+        assert pts.shape[0] <= 100_000 and np.isfinite(pts).all()
+    except CodecError as exc:
+        assert str(exc)

@@ -1,0 +1,165 @@
+"""Organized mode's colour: three planes on the depth plane's interlace passes.
+
+Planes (mod M = 2**bits): R − G + M/2, B − G + M/2 and G. Each pixel is predicted spatially
+from six neighbours (edge-directed across clear edges, see `_spatial`), the local activity as
+context. Then the inter-channel step ("chroma from luma" run backwards): a lit surface's three
+channels move together — shading scales all three by its albedo, the sensor's luminance noise
+adds the same to each — so the spatial residuals of the planes are nearly proportional. R − G
+is coded first; B − G's and G's residuals are predicted as α·(R − G's residual), one α per
+plane and cloud (least squares on the encoder, sent in 1/64 steps at the start of the colour
+stream; α = 0 is the plain spatial coder). On the simulator's close-ups this halves B − G's
+cost and takes the shading out of G, leaving its sensor noise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from lcmtypes.codec import entropy
+from lcmtypes.codec.organized import _Pass
+from lcmtypes.errors import CodecError
+
+IntArr = npt.NDArray[np.int64]
+_CACT_EDGES = np.array([3, 6, 12, 24])  # colour activity buckets with 6 neighbours, 0..4
+_CDIFF_EDGES = np.array([3, 9])  # colour |above − below| buckets with 2 neighbours, 0..2
+EDGE_T = 4  # use the directional predictor only across a clear edge (sensor noise ≈ 3)
+N_COLOUR_CTX = 10  # chain, 5 six-neighbour activity buckets, 3 two-neighbour buckets, 1-sided
+_CACT_LUT = np.searchsorted(_CACT_EDGES, np.arange(32), side="right") + 1
+_CDIFF_LUT = np.searchsorted(_CDIFF_EDGES, np.arange(16), side="right") + 6
+ALPHA_SHIFT = 6  # α in 1/64 steps
+ALPHA_MAX = 4 << ALPHA_SHIFT  # |α| < 4
+CODE_ORDER = (1, 2, 0)  # R − G first (the guide), then B − G and G predicted from it
+
+
+def colour_prior(m: int) -> npt.NDArray[np.float64]:
+    """A two-sided geometric prior (total weight 32) on colour residuals mod m."""
+    r = np.arange(m)
+    signed = np.minimum(r, m - r)
+    p: npt.NDArray[np.float64] = np.exp2(-signed / max(1.0, m / 64))
+    return 32.0 * p / float(p.sum())
+
+
+def colour_model(m: int) -> entropy.AdaptiveModel:
+    """A model for one plane's residuals mod m over all passes (statistics carry over)."""
+    smooth = entropy.wrapped_laplace(m)
+    return entropy.AdaptiveModel(
+        N_COLOUR_CTX, m, prior=colour_prior(m), smoother=smooth, smooth_below=1000.0
+    )
+
+
+def colour_planes(rgb: npt.NDArray[np.uint8], bits: int) -> list[IntArr]:
+    """(G, R − G + M/2, B − G + M/2) mod M at `bits` per channel, M = 2**bits (the chroma
+    planes sit mid-range for greyish colours, away from the wrap)."""
+    q = (rgb >> np.uint8(8 - bits)).astype(np.int64)
+    m = 1 << bits
+    g = q[..., 1]
+    return [g, (q[..., 0] - g + m // 2) % m, (q[..., 2] - g + m // 2) % m]
+
+
+def rgb_from_planes(planes: list[IntArr], bits: int) -> IntArr:
+    """Inverse of `colour_planes`, (N, 3) ints."""
+    m = 1 << bits
+    g = planes[0] % m
+    r = (planes[1] - m // 2 + g) % m
+    b = (planes[2] - m // 2 + g) % m
+    return np.stack([r, g, b], axis=1)
+
+
+def _spatial(p: _Pass, flat: npt.NDArray[np.int16]) -> tuple[IntArr, IntArr]:
+    """(context, prediction) of every pixel of a colour pass; `flat` is the int16 plane."""
+    n = p.idx.shape[0]
+    if p.d == 0:
+        return np.zeros(n, np.int64), np.zeros(n, np.int64)
+    up, dn = flat[p.up], flat[p.dn]
+    ctx = np.where(p.both, _CDIFF_LUT[np.minimum(np.abs(up - dn), 15)], 9)
+    pred = np.where(p.both, (up + dn + 1) >> 1, np.where(p.up_ok, up, np.where(p.dn_ok, dn, 0)))
+    k = p.k6
+    if k.shape[0]:  # smooth interior: weighted mean of 6 neighbours averages the sensor noise
+        u, d = up[k], dn[k]
+        ul, ur, dl, dr = flat[p.u6 - 1], flat[p.u6 + 1], flat[p.d6 - 1], flat[p.d6 + 1]
+        sv, s1, s2 = u + d, ul + dr, ur + dl
+        dv, d1, d2 = np.abs(u - d), np.abs(ul - dr), np.abs(ur - dl)
+        m12 = np.minimum(d1, d2)
+        best = np.minimum(dv, m12)
+        pair = np.where(dv <= m12, sv, np.where(d1 <= d2, s1, s2))  # edge-directed pair sum
+        edge = np.maximum(dv, np.maximum(d1, d2)) > 2 * best + EDGE_T
+        pred[k] = np.where(edge, (pair + 1) >> 1, (2 * sv + s1 + s2 + 4) >> 3)
+        act = dv + np.abs(ul - ur) + np.abs(dl - dr) + np.abs(ul - dl)
+        ctx[k] = _CACT_LUT[np.minimum(act, 31)]
+    ctx[p.fallback] = 0
+    return ctx, pred.astype(np.int64)
+
+
+def _signed(r: IntArr, m: int) -> IntArr:
+    return ((r + m // 2) & (m - 1)) - m // 2
+
+
+def _residuals(plane: IntArr, geo: list[_Pass], m: int) -> list[tuple[IntArr, IntArr]]:
+    """(context, signed spatial residual) of every pass of `plane` (ints 0..m − 1)."""
+    flat = plane.ravel().astype(np.int16)
+    out = []
+    for p in geo:
+        v = flat[p.idx]
+        ctx, pred = _spatial(p, flat)
+        res = v - pred
+        chain: IntArr = v[p.fallback].astype(np.int64)
+        res[p.fallback] = np.diff(chain, prepend=0)
+        out.append((ctx, _signed(res.astype(np.int64), m)))
+    return out
+
+
+def _fit_alpha(guide: list[IntArr], res: list[tuple[IntArr, IntArr]]) -> int:
+    x = np.concatenate(guide).astype(np.float64)
+    y = np.concatenate([r for _, r in res]).astype(np.float64)
+    den = float(x @ x)
+    a = 0.0 if den == 0 else float(x @ y) / den
+    return int(np.clip(round(a * (1 << ALPHA_SHIFT)), -ALPHA_MAX + 1, ALPHA_MAX - 1))
+
+
+def _from_guide(g: IntArr, alpha: int) -> IntArr:
+    out: IntArr = (alpha * g + (1 << (ALPHA_SHIFT - 1))) >> ALPHA_SHIFT
+    return out
+
+
+def encode_colour(enc: object, planes: list[IntArr], geo: list[_Pass], bits: int) -> None:
+    """Code the three planes of `colour_planes` (ints 0..2**bits − 1) on the passes `geo`."""
+    m = 1 << bits
+    res = [_residuals(planes[i], geo, m) for i in CODE_ORDER]
+    guide = [r for _, r in res[0]]
+    alphas = [_fit_alpha(guide, r) for r in res[1:]]
+    entropy.encode_raw(enc, np.array([a + ALPHA_MAX for a in alphas]))
+    for k, plane_res in enumerate(res):
+        model = colour_model(m)
+        for j, (ctx, r) in enumerate(plane_res):
+            if k:
+                r = r - _from_guide(guide[j], alphas[k - 1])
+            entropy.encode(enc, r & (m - 1), ctx, model)
+
+
+def decode_colour(dec: object, shape: tuple[int, int], geo: list[_Pass], bits: int) -> list[IntArr]:
+    """Mirror of `encode_colour`; returns the flat planes in `colour_planes` order."""
+    m = 1 << bits
+    raw = entropy.decode_raw(dec, 2) - ALPHA_MAX
+    if int(np.abs(raw).max()) >= ALPHA_MAX:
+        raise CodecError(
+            f"corrupt colour stream: inter-channel factors {raw.tolist()} out of range"
+        )
+    alphas = [int(a) for a in raw]
+    out: list[IntArr] = [np.zeros(0, np.int64)] * 3
+    guide: list[IntArr] = []
+    for k, i in enumerate(CODE_ORDER):
+        flat = np.zeros(shape[0] * shape[1], dtype=np.int16)
+        model = colour_model(m)
+        for j, p in enumerate(geo):
+            ctx, pred = _spatial(p, flat)
+            r = entropy.decode(dec, ctx, model).astype(np.int64)
+            if k:
+                r = r + _from_guide(guide[j], alphas[k - 1])
+            else:
+                guide.append(_signed(r, m))
+            v = (pred + r) & (m - 1)
+            v[p.fallback] = np.cumsum(r[p.fallback]) & (m - 1)
+            flat[p.idx] = v
+        out[i] = flat.astype(np.int64)
+    return out
