@@ -311,14 +311,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--from-json", help="print the table of a saved --json run instead")
     ap.add_argument("--no-pcl", action="store_true", help="skip PCL's octree profiles")
     args = ap.parse_args(argv)
-    from bench.codec_pcl.pcl_bench import PclBench, print_ratios, ratios_vs_pcl
+    from bench.codec_pcl.pcl_bench import PclBench, print_summary, ratios_vs_pcl
 
     if args.from_json:
         saved = json.loads(Path(args.from_json).read_text())
         print_table(saved["rows"], saved["ratio_vs_draco"], saved["source"], saved["repeats"],
                     saved["loadavg"])  # fmt: skip
-        if saved.get("ratio_vs_pcl"):
-            print_ratios(saved["ratio_vs_pcl"])
+        print_summary(saved["rows"])  # PCL rows, if the run had them
         return 0
     clouds, source = synthetic_inputs() if args.synthetic else sim_inputs()
     budgets = [b / 1e3 for b in args.budgets_mm]
@@ -344,8 +343,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(out, indent=1))
         return 0
     print_table(rows, summary, source, args.repeats, os.getloadavg())
-    if pcl:
-        print_ratios(ratios_vs_pcl(rows))
+    print_summary(rows)  # PCL rows, if any
     return 0
 
 

@@ -313,7 +313,7 @@ def ratios_vs_pcl(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         ]  # fmt: skip
         if not pcl:
             continue
-        g = min(pcl, key=lambda r: r["bpp_geometry"])
+        g = min(pcl, key=lambda r: (r["bpp_geometry"], r["colour_bits"]))  # the no-colour row
         coloured = [r for r in pcl if r["colour_bits"] > 0]
         t = min(coloured, key=lambda r: r["bpp_total"]) if coloured else None
         for r in (r for r in same if r["codec"] == "robocloud"):
@@ -325,6 +325,23 @@ def ratios_vs_pcl(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "pcl_total_variant": t["variant"] if t else None,
             })  # fmt: skip
     return out
+
+
+def print_summary(rows: list[dict[str, Any]]) -> None:
+    """bench/codec.py's PCL tables (markdown): the PCL rows with their decoded point counts and
+    whether they fit the budget, then ratio_vs_pcl. Prints nothing without PCL rows."""
+    pcl = [r for r in rows if r["codec"] == "pcl"]
+    if not pcl:
+        return
+    cols = ["budget_mm", "input", "variant", "points", "decoded_points", "bpp_geometry",
+            "bpp_total", "encode_cpu_ms", "decode_cpu_ms", "max_error_mm",
+            "within_budget"]  # fmt: skip
+    print("\nPCL rows: decoded point count (voxel-grid coding merges points) and budget check")
+    print("| " + " | ".join(cols) + " |")
+    print("|" + "---|" * len(cols))
+    for r in pcl:
+        print("| " + " | ".join(str(r[c]) for c in cols) + " |")
+    print_ratios(ratios_vs_pcl(rows))
 
 
 def print_ratios(summary: list[dict[str, Any]]) -> None:
