@@ -13,11 +13,13 @@ cost and takes the shading out of G, leaving its sensor noise.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
 
 from lcmtypes.codec import entropy
-from lcmtypes.codec.organized import _Pass
+from lcmtypes.codec.organized import PAD_ROWS, _Pass, padded
 from lcmtypes.errors import CodecError
 
 IntArr = npt.NDArray[np.int64]
@@ -32,20 +34,61 @@ ALPHA_MAX = 4 << ALPHA_SHIFT  # |α| < 4
 CODE_ORDER = (1, 2, 0)  # R − G first (the guide), then B − G and G predicted from it
 
 
+COLOUR_ESC = 15  # residuals |r| ≥ 8 (zigzag ≥ 15) escape to a tail model: a short CDF decodes fast
+
+
+def _main_alphabet(m: int) -> int:
+    return m if m <= 2 * (COLOUR_ESC + 1) else COLOUR_ESC + 1
+
+
 def colour_prior(m: int) -> npt.NDArray[np.float64]:
-    """A two-sided geometric prior (total weight 32) on colour residuals mod m."""
-    r = np.arange(m)
-    signed = np.minimum(r, m - r)
-    p: npt.NDArray[np.float64] = np.exp2(-signed / max(1.0, m / 64))
-    return 32.0 * p / float(p.sum())
+    """A two-sided geometric prior (total weight 32) on zigzag residuals mod m, the escape
+    symbol (if any) holding the tail."""
+    a = _main_alphabet(m)
+    s = np.arange(m)
+    p = np.exp2(-((s + 1) // 2) / max(1.0, m / 64))
+    out = p[:a].copy()
+    out[-1] += float(p[a:].sum())
+    res: npt.NDArray[np.float64] = 32.0 * out / float(out.sum())
+    return res
 
 
-def colour_model(m: int) -> entropy.AdaptiveModel:
-    """A model for one plane's residuals mod m over all passes (statistics carry over)."""
-    smooth = entropy.wrapped_laplace(m)
-    return entropy.AdaptiveModel(
-        N_COLOUR_CTX, m, prior=colour_prior(m), smoother=smooth, smooth_below=1000.0
+def colour_models(m: int) -> tuple[entropy.AdaptiveModel, entropy.AdaptiveModel | None]:
+    """(main, tail) models for one plane's zigzag residuals mod m over all passes; no tail
+    (and no escape) when the whole alphabet is small."""
+    a = _main_alphabet(m)
+    main = entropy.AdaptiveModel(
+        N_COLOUR_CTX, a, prior=colour_prior(m), smoother=entropy.zigzag_laplace(a),
+        smooth_below=1000.0,
+    )  # fmt: skip
+    if a == m:
+        return main, None
+    tail = entropy.AdaptiveModel(
+        1, m - a + 1, smoother=entropy.geometric(m - a + 1), smooth_below=1000.0
     )
+    return main, tail
+
+
+def _encode_plane(
+    enc: object,
+    r: IntArr,
+    ctx: IntArr,
+    models: tuple[entropy.AdaptiveModel, entropy.AdaptiveModel | None],
+) -> None:
+    main, tail = models
+    if tail is None:
+        entropy.encode(enc, r, ctx, main)
+    else:
+        entropy.encode_escaped(enc, r, ctx, main, tail)
+
+
+def _decode_plane(
+    dec: object, ctx: IntArr, models: tuple[entropy.AdaptiveModel, entropy.AdaptiveModel | None]
+) -> IntArr:
+    main, tail = models
+    if tail is None:
+        return entropy.decode(dec, ctx, main).astype(np.int64)
+    return entropy.decode_escaped(dec, ctx, main, tail)
 
 
 def colour_planes(rgb: npt.NDArray[np.uint8], bits: int) -> list[IntArr]:
@@ -57,38 +100,40 @@ def colour_planes(rgb: npt.NDArray[np.uint8], bits: int) -> list[IntArr]:
     return [g, (q[..., 0] - g + m // 2) % m, (q[..., 2] - g + m // 2) % m]
 
 
-def rgb_from_planes(planes: list[IntArr], bits: int) -> IntArr:
-    """Inverse of `colour_planes`, (N, 3) ints."""
+def channels_from_planes(planes: list[npt.NDArray[Any]], bits: int) -> list[npt.NDArray[Any]]:
+    """Inverse of `colour_planes`: [R, G, B] at `bits` (int arrays of the planes' dtype)."""
     m = 1 << bits
-    g = planes[0] % m
-    r = (planes[1] - m // 2 + g) % m
-    b = (planes[2] - m // 2 + g) % m
-    return np.stack([r, g, b], axis=1)
+    g = planes[0] & (m - 1)
+    return [(planes[1] - m // 2 + g) & (m - 1), g, (planes[2] - m // 2 + g) & (m - 1)]
 
 
-def _spatial(p: _Pass, flat: npt.NDArray[np.int16]) -> tuple[IntArr, IntArr]:
-    """(context, prediction) of every pixel of a colour pass; `flat` is the int16 plane."""
-    n = p.idx.shape[0]
+def _spatial(p: _Pass, plane: npt.NDArray[np.int16]) -> tuple[IntArr, IntArr]:
+    """(context, prediction) of every pixel of a colour pass; `plane` is the padded int16 plane.
+    Computed on whole rows (views of the rows d above and below), then the pass's valid pixels
+    are taken."""
+    n = p.fallback.shape[0]
     if p.d == 0:
         return np.zeros(n, np.int64), np.zeros(n, np.int64)
-    up, dn = flat[p.up], flat[p.dn]
-    ctx = np.where(p.both, _CDIFF_LUT[np.minimum(np.abs(up - dn), 15)], 9)
-    pred = np.where(p.both, (up + dn + 1) >> 1, np.where(p.up_ok, up, np.where(p.dn_ok, dn, 0)))
-    k = p.k6
-    if k.shape[0]:  # smooth interior: weighted mean of 6 neighbours averages the sensor noise
-        u, d = up[k], dn[k]
-        ul, ur, dl, dr = flat[p.u6 - 1], flat[p.u6 + 1], flat[p.d6 - 1], flat[p.d6 + 1]
-        sv, s1, s2 = u + d, ul + dr, ur + dl
-        dv, d1, d2 = np.abs(u - d), np.abs(ul - dr), np.abs(ur - dl)
-        m12 = np.minimum(d1, d2)
-        best = np.minimum(dv, m12)
-        pair = np.where(dv <= m12, sv, np.where(d1 <= d2, s1, s2))  # edge-directed pair sum
-        edge = np.maximum(dv, np.maximum(d1, d2)) > 2 * best + EDGE_T
-        pred[k] = np.where(edge, (pair + 1) >> 1, (2 * sv + s1 + s2 + 4) >> 3)
-        act = dv + np.abs(ul - ur) + np.abs(dl - dr) + np.abs(ul - dl)
-        ctx[k] = _CACT_LUT[np.minimum(act, 31)]
-    ctx[p.fallback] = 0
-    return ctx, pred.astype(np.int64)
+    up, dn = plane[p.up, 1:-1], plane[p.dn, 1:-1]
+    both = p.up_ok & p.dn_ok
+    dv = np.abs(up - dn)
+    ctx = np.where(both, _CDIFF_LUT[np.minimum(dv, 15)], 9)
+    pred = np.where(both, (up + dn + 1) >> 1, np.where(p.up_ok, up, np.where(p.dn_ok, dn, 0)))
+    # smooth interior: weighted mean of 6 neighbours averages the sensor noise
+    ul, ur, dl, dr = plane[p.up, :-2], plane[p.up, 2:], plane[p.dn, :-2], plane[p.dn, 2:]
+    sv, s1, s2 = up + dn, ul + dr, ur + dl
+    d1, d2 = np.abs(ul - dr), np.abs(ur - dl)
+    m12 = np.minimum(d1, d2)
+    best = np.minimum(dv, m12)
+    pair = np.where(dv <= m12, sv, np.where(d1 <= d2, s1, s2))  # edge-directed pair sum
+    edge = np.maximum(dv, np.maximum(d1, d2)) > 2 * best + EDGE_T
+    pred6 = np.where(edge, (pair + 1) >> 1, (2 * sv + s1 + s2 + 4) >> 3)
+    act = dv + np.abs(ul - ur) + np.abs(dl - dr) + np.abs(ul - dl)
+    pred = np.where(p.all6, pred6, pred)
+    ctx = np.where(p.all6, _CACT_LUT[np.minimum(act, 31)], ctx)
+    c: IntArr = ctx[p.sel].astype(np.int64)
+    c[p.fallback] = 0
+    return c, pred[p.sel].astype(np.int64)
 
 
 def _signed(r: IntArr, m: int) -> IntArr:
@@ -97,10 +142,10 @@ def _signed(r: IntArr, m: int) -> IntArr:
 
 def _residuals(plane: IntArr, geo: list[_Pass], m: int) -> list[tuple[IntArr, IntArr]]:
     """(context, signed spatial residual) of every pass of `plane` (ints 0..m − 1)."""
-    flat = plane.ravel().astype(np.int16)
+    flat = padded(plane, np.int16)
     out = []
     for p in geo:
-        v = flat[p.idx]
+        v = flat[p.rows, 1:-1][p.sel].astype(np.int64)
         ctx, pred = _spatial(p, flat)
         res = v - pred
         chain: IntArr = v[p.fallback].astype(np.int64)
@@ -130,15 +175,17 @@ def encode_colour(enc: object, planes: list[IntArr], geo: list[_Pass], bits: int
     alphas = [_fit_alpha(guide, r) for r in res[1:]]
     entropy.encode_raw(enc, np.array([a + ALPHA_MAX for a in alphas]))
     for k, plane_res in enumerate(res):
-        model = colour_model(m)
+        models = colour_models(m)
         for j, (ctx, r) in enumerate(plane_res):
             if k:
-                r = r - _from_guide(guide[j], alphas[k - 1])
-            entropy.encode(enc, r & (m - 1), ctx, model)
+                r = _signed(r - _from_guide(guide[j], alphas[k - 1]), m)
+            _encode_plane(enc, entropy.zigzag(r), ctx, models)
 
 
-def decode_colour(dec: object, shape: tuple[int, int], geo: list[_Pass], bits: int) -> list[IntArr]:
-    """Mirror of `encode_colour`; returns the flat planes in `colour_planes` order."""
+def decode_colour(
+    dec: object, shape: tuple[int, int], geo: list[_Pass], bits: int
+) -> list[npt.NDArray[np.int16]]:
+    """Mirror of `encode_colour`; returns the (h, w) int16 planes in `colour_planes` order."""
     m = 1 << bits
     raw = entropy.decode_raw(dec, 2) - ALPHA_MAX
     if int(np.abs(raw).max()) >= ALPHA_MAX:
@@ -146,20 +193,21 @@ def decode_colour(dec: object, shape: tuple[int, int], geo: list[_Pass], bits: i
             f"corrupt colour stream: inter-channel factors {raw.tolist()} out of range"
         )
     alphas = [int(a) for a in raw]
-    out: list[IntArr] = [np.zeros(0, np.int64)] * 3
+    out: list[npt.NDArray[np.int16]] = [np.zeros((0, 0), np.int16)] * 3
     guide: list[IntArr] = []
     for k, i in enumerate(CODE_ORDER):
-        flat = np.zeros(shape[0] * shape[1], dtype=np.int16)
-        model = colour_model(m)
+        flat = np.zeros((shape[0] + PAD_ROWS, shape[1] + 2), dtype=np.int16)
+        models = colour_models(m)
         for j, p in enumerate(geo):
             ctx, pred = _spatial(p, flat)
-            r = entropy.decode(dec, ctx, model).astype(np.int64)
+            r = entropy.unzigzag(_decode_plane(dec, ctx, models))
             if k:
                 r = r + _from_guide(guide[j], alphas[k - 1])
             else:
                 guide.append(_signed(r, m))
             v = (pred + r) & (m - 1)
             v[p.fallback] = np.cumsum(r[p.fallback]) & (m - 1)
-            flat[p.idx] = v
-        out[i] = flat.astype(np.int64)
+            view = flat[p.rows, 1:-1]
+            view[p.sel] = v
+        out[i] = flat[: shape[0], 1:-1]
     return out

@@ -108,6 +108,70 @@ def wrapped_laplace(
     return smooth
 
 
+def zigzag_laplace(
+    alphabet: int, weight: float = 24.0
+) -> Callable[[npt.NDArray[np.float64], float], npt.NDArray[np.float64]]:
+    """A smoother for zigzag-mapped residuals (0, −1, 1, −2, … → 0, 1, 2, 3, …) whose last
+    symbol is an escape (it gets the law's whole tail): a two-sided geometric law with the
+    scale seen so far (the escape's symbols counted at its own magnitude)."""
+    s = np.arange(alphabet)
+    mag = ((s + 1) // 2).astype(np.float64)
+    scales = np.geomspace(0.3, 128.0, 64)
+    q = np.exp(-1.0 / scales)[:, None]
+    law = np.power(q, mag[None, :]) * np.where(s == 0, 1.0, 0.5)[None, :]
+    law[:, -1] = np.power(q[:, 0], mag[-1]) / (1.0 - q[:, 0])  # tail beyond, both signs
+    table = weight * law / law.sum(axis=1, keepdims=True)
+    log_lo, log_step = math.log(scales[0]), math.log(scales[1] / scales[0])
+
+    def smooth(counts: npt.NDArray[np.float64], total: float) -> npt.NDArray[np.float64]:
+        scale = (float(counts @ mag) + 1.0) / (total + 1.0)
+        level = int((math.log(max(scale, 0.3)) - log_lo) / log_step + 0.5)
+        out: npt.NDArray[np.float64] = table[min(max(level, 0), 63)]
+        return out
+
+    return smooth
+
+
+def zigzag(x: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+    """0, −1, 1, −2, 2, … → 0, 1, 2, 3, 4, …"""
+    x = x.astype(np.int64, copy=False)
+    out: npt.NDArray[np.int64] = (x << 1) ^ (x >> 63)
+    return out
+
+
+def unzigzag(u: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+    u = u.astype(np.int64, copy=False)
+    out: npt.NDArray[np.int64] = (u >> 1) ^ -(u & 1)
+    return out
+
+
+def encode_escaped(
+    enc: Any,
+    symbols: npt.NDArray[Any],
+    contexts: npt.NDArray[Any],
+    model: AdaptiveModel,
+    tail: AdaptiveModel,
+) -> None:
+    """Symbols 0..(model.alphabet − 1 + tail.alphabet − 1): the small ones under `model` (its
+    last symbol is the escape), the escaped ones' excess under `tail` (one context). A small
+    alphabet decodes faster (the range decoder searches the CDF) and learns faster."""
+    esc = model.alphabet - 1
+    encode(enc, np.minimum(symbols, esc), contexts, model)
+    big = symbols[symbols >= esc] - esc
+    encode(enc, big, np.zeros(big.shape[0], np.int64), tail)
+
+
+def decode_escaped(
+    dec: Any, contexts: npt.NDArray[Any], model: AdaptiveModel, tail: AdaptiveModel
+) -> npt.NDArray[np.int64]:
+    """Mirror of `encode_escaped`."""
+    esc = model.alphabet - 1
+    out = decode(dec, contexts, model).astype(np.int64)
+    where = np.flatnonzero(out == esc)
+    out[where] += decode(dec, np.zeros(where.shape[0], np.int64), tail)
+    return out
+
+
 def geometric(
     alphabet: int, weight: float = 16.0
 ) -> Callable[[npt.NDArray[np.float64], float], npt.NDArray[np.float64]]:

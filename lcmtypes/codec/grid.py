@@ -122,10 +122,11 @@ def encode_organized(
     zc = z[v0:v1, u0:u1][crop]
     geo = organized.passes(crop)
     choices = []
-    for scale, units in _candidates(zc, ray, max_error, depth_coding):
+    candidates = _candidates(zc, ray, max_error, depth_coding)
+    for scale, units in candidates:
         zq = np.zeros(crop.shape, dtype=np.int64)
         zq[crop] = units
-        cost = organized.depth_bits(zq, geo, scale) if depth_coding == "auto" else 0.0
+        cost = organized.depth_bits(zq, geo, scale) if len(candidates) > 1 else 0.0
         choices.append((cost, zq, scale))
     choices.sort(key=lambda c: c[0])
     if len(choices) > 1 and choices[1][0] > AUTO_CLEAR_MARGIN * choices[0][0]:
@@ -192,11 +193,13 @@ def decode_grid(head: Header, body: memoryview) -> tuple[F64, U8 | None]:
     scale = quantise.DepthScale(head.resolution, bool(head.flags & FLAG_INVERSE), lattice)
     zq = organized.decode_depth(gdec, crop.shape, geo, scale)
     vv, uu = np.nonzero(crop)
-    pix = np.flatnonzero(crop)
-    z = scale.depth(zq.ravel()[pix])
-    points = np.stack(
-        [(uu + g.u0 - g.cx) / g.fx * z, (vv + g.v0 - g.cy) / g.fy * z, z], axis=1
-    ).astype(np.float64)
+    z = scale.depth(zq[crop])
+    points = np.empty((z.shape[0], 3), dtype=np.float64)
+    xs = (np.arange(g.wc) + (g.u0 - g.cx)) / g.fx  # ray slopes per column and row
+    ys = (np.arange(g.hc) + (g.v0 - g.cy)) / g.fy
+    np.multiply(xs[uu], z, out=points[:, 0])
+    np.multiply(ys[vv], z, out=points[:, 1])
+    points[:, 2] = z
     if head.colour_bits == 0:
         return points, None
     if head.colour_words == 0:
@@ -206,6 +209,7 @@ def decode_grid(head: Header, body: memoryview) -> tuple[F64, U8 | None]:
     shift = 8 - bits
     half = (1 << shift) >> 1
     colours = np.empty((points.shape[0], 3), dtype=np.uint8)
-    planes = [p[pix] for p in colour_grid.decode_colour(cdec, crop.shape, geo, bits)]
-    colours[:] = (colour_grid.rgb_from_planes(planes, bits) << shift) | half
+    planes = [p[crop] for p in colour_grid.decode_colour(cdec, crop.shape, geo, bits)]
+    for c, channel in enumerate(colour_grid.channels_from_planes(planes, bits)):
+        colours[:, c] = (channel << shift) | half
     return points, colours

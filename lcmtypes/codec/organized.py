@@ -18,6 +18,7 @@ Streams, all vectorised (no per-pixel Python):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -34,102 +35,105 @@ _DIFF_EDGES = np.array([1, 2, 3, 5, 9, 17])  # |below − above| buckets 0..6
 N_DEPTH_CTX = 11  # base: 2 (left neighbour adjacent or not); passes: 7 diff buckets, 1-sided, chain
 
 
-def depth_model() -> entropy.AdaptiveModel:
-    return entropy.AdaptiveModel(N_DEPTH_CTX * N_ZBUCKETS, ESC + 1)
+DEPTH_SMALL = 16  # zigzag residuals 0..14 in the main model, 15 escapes to a tail model
+
+
+def depth_model() -> tuple[entropy.AdaptiveModel, entropy.AdaptiveModel]:
+    """(main, tail): a 16-symbol main alphabet decodes ~1.5× faster than 256 symbols, and the
+    rare larger residuals (depth edges) share one tail model (zigzag 15..254, 255 = raw)."""
+    main = entropy.AdaptiveModel(N_DEPTH_CTX * N_ZBUCKETS, DEPTH_SMALL)
+    return main, entropy.AdaptiveModel(1, ESC + 2 - DEPTH_SMALL)
+
+
+PAD_ROWS = 8  # planes carry 8 zero rows below and a zero column each side (see `padded`)
 
 
 @dataclass(frozen=True)
 class _Pass:
-    """One interlace pass, as flat pixel indices into the (hc, wc) box (raster order)."""
+    """One interlace pass: rows of the padded planes (slices, so neighbours are views) and
+    which of its pixels are valid. Per-pixel arrays follow the pass's raster order."""
 
-    idx: IntArr  # pixels of this pass
-    up: IntArr  # pixel d rows above (any index when d == 0)
-    dn: IntArr  # pixel d rows below (clamped)
-    up_ok: BoolArr
-    dn_ok: BoolArr
-    both: BoolArr
-    fallback: BoolArr  # no known vertical neighbour: coded as a chain in raster order
-    left_adj: BoolArr  # (base pass) the previous chain pixel is the left neighbour
-    d: int
-    k6: IntArr  # positions (in this pass) whose above/below and their left/right are known
-    u6: IntArr  # flat index of the pixel above, for those positions
-    d6: IntArr  # ... and below
+    d: int  # 0 for the base rows (0 mod 8), else the distance to the known rows above/below
+    rows: slice  # this pass's rows
+    up: slice  # the rows d above (unused when d == 0)
+    dn: slice  # the rows d below (may run into the zero padding)
+    sel: BoolArr  # (n_rows, w) valid pixels of the pass
+    up_ok: BoolArr  # (n_rows, w) pixel d rows above valid
+    dn_ok: BoolArr  # (n_rows, w) ... below
+    all6: BoolArr  # (n_rows, w) above/below and their left/right all valid
+    fallback: BoolArr  # per pixel: no known vertical neighbour, coded as a chain in raster order
+    left_adj: BoolArr  # per pixel (base pass): the previous chain pixel is the left neighbour
+
+
+def padded(plane: npt.NDArray[Any], dtype: Any) -> npt.NDArray[Any]:
+    """`plane` (h, w) in a zero frame: PAD_ROWS rows below, one column left and right."""
+    h, w = plane.shape
+    out = np.zeros((h + PAD_ROWS, w + 2), dtype=dtype)
+    out[:h, 1 : w + 1] = plane
+    return out
 
 
 def passes(mask: BoolArr) -> list[_Pass]:
     """The interlace passes of `mask` (shared by the depth and the three colour planes)."""
-    h, w = mask.shape
-    flat = mask.ravel()
+    h, _ = mask.shape
+    m = padded(mask, np.bool_)
     out = []
-    for rows, d in [(np.arange(0, h, 8), 0)] + [(np.arange(d, h, 2 * d), d) for d in (4, 2, 1)]:
-        sub_r, cc = np.nonzero(mask[rows])
-        rr = rows[sub_r]
-        idx = (rr * w + cc).astype(np.int64)
-        n = idx.shape[0]
-        if d == 0:
-            left = np.zeros(n, dtype=np.bool_)
-            left[1:] = idx[1:] == idx[:-1] + 1
-            left[1:] &= rr[1:] == rr[:-1]
-            no = np.zeros(n, dtype=np.bool_)
-            empty = np.zeros(0, dtype=np.int64)
-            out.append(_Pass(idx, idx, idx, no, no, no, ~no, left, 0, empty, empty, empty))
-            continue
-        up = idx - d * w
-        has_dn = rr + d < h
-        dn = np.where(has_dn, idx + d * w, idx)
-        up_ok = flat[up]
-        dn_ok = flat[dn] & has_dn
+    rows = slice(0, h, 8)
+    sel = m[rows, 1:-1]
+    left = (sel & m[rows, :-2])[sel]
+    no = np.zeros(sel.shape, np.bool_)
+    out.append(_Pass(0, rows, rows, rows, sel, no, no, no, np.ones(left.shape, np.bool_), left))
+    for d in (4, 2, 1):
+        rows, up, dn = (
+            slice(d, h, 2 * d),
+            slice(0, max(h - d, 0), 2 * d),
+            slice(2 * d, h + d, 2 * d),
+        )
+        sel = m[rows, 1:-1]
+        up_ok, dn_ok = m[up, 1:-1], m[dn, 1:-1]
         both = up_ok & dn_ok
-        fb = ~(up_ok | dn_ok)
-        inner = (cc > 0) & (cc < w - 1)
-        lo, hi = np.maximum(up - 1, 0), np.minimum(dn + 1, flat.shape[0] - 1)
-        all6 = both & inner & flat[lo] & flat[np.minimum(up + 1, hi)]
-        all6 &= flat[np.maximum(dn - 1, 0)] & flat[hi]
-        k6 = np.flatnonzero(all6)
-        left0 = np.zeros(n, np.bool_)
-        out.append(_Pass(idx, up, dn, up_ok, dn_ok, both, fb, left0, d, k6, up[k6], dn[k6]))
+        all6 = both & m[up, :-2] & m[up, 2:] & m[dn, :-2] & m[dn, 2:]
+        fallback = ~(up_ok | dn_ok)[sel]
+        out.append(_Pass(d, rows, up, dn, sel, up_ok, dn_ok, all6, fallback, fallback[:0]))
     return out
-
-
-def _zigzag(x: IntArr) -> IntArr:
-    return np.where(x >= 0, 2 * x, -2 * x - 1)
-
-
-def _unzigzag(u: IntArr) -> IntArr:
-    return np.where(u & 1, -(u + 1) // 2, u // 2)
 
 
 # |below − above| → context bucket, as lookup tables (values capped at the last entry)
 _DEPTH_LUT = np.searchsorted(_DIFF_EDGES, np.arange(18), side="right") + 2
 
 
-def _depth_model(p: _Pass, flat: IntArr) -> tuple[IntArr, IntArr, IntArr]:
-    """(context, prediction, sign) of every pixel of a depth pass."""
-    n = p.idx.shape[0]
+def _depth_model(p: _Pass, plane: npt.NDArray[np.int32]) -> tuple[IntArr, IntArr, IntArr]:
+    """(context, prediction, sign) of every pixel of a depth pass; `plane` is padded."""
+    n = p.fallback.shape[0]
     if p.d == 0:
         return p.left_adj.astype(np.int64), np.zeros(n, np.int64), np.ones(n, np.int64)
-    up, dn = flat[p.up], flat[p.dn]
-    diff = np.where(p.both, dn - up, 0)
-    ctx = np.where(p.both, _DEPTH_LUT[np.minimum(np.abs(diff), 17)], 9)
+    up, dn = plane[p.up, 1:-1], plane[p.dn, 1:-1]
+    both = p.up_ok & p.dn_ok
+    diff = np.where(both, dn - up, 0)
+    ctx = np.where(both, _DEPTH_LUT[np.minimum(np.abs(diff), 17)], 9)[p.sel]
     ctx[p.fallback] = 10
-    sign = np.where(diff < 0, -1, 1)
+    sign = np.where(diff < 0, -1, 1)[p.sel]
     # fallback pixels: pred must not read `dn` (the encoder knows it, the decoder does not yet)
-    return ctx, np.where(p.up_ok, up, np.where(p.dn_ok, dn, 0)), sign
+    pred = np.where(p.up_ok, up, np.where(p.dn_ok, dn, 0))[p.sel].astype(np.int64)
+    return ctx, pred, sign
+
+
+_zigzag, _unzigzag = entropy.zigzag, entropy.unzigzag
 
 
 def encode_depth(enc: object, plane: IntArr, geo: list[_Pass], scale: DepthScale) -> None:
     """Code the quantised depth `plane` (ints in 1..2**22) on the pixels of the passes `geo`."""
     model = depth_model()
-    flat = plane.ravel()
+    flat = padded(plane, np.int32)
     for p in geo:
-        v = flat[p.idx]
+        v = flat[p.rows, 1:-1][p.sel].astype(np.int64)
         ctx, pred, sign = _depth_model(p, flat)
         if p.d and scale.z_buckets:  # inverse / lattice units are already uniform in noise
             ctx = ctx + N_DEPTH_CTX * scale.bucket(pred)
         res = (v - pred) * sign
         res[p.fallback] = np.diff(v[p.fallback], prepend=0)
         u = _zigzag(res)
-        entropy.encode(enc, np.minimum(u, ESC), ctx, model)
+        entropy.encode_escaped(enc, np.minimum(u, ESC), ctx, *model)
         entropy.encode_raw(enc, u[u >= ESC] - ESC)
 
 
@@ -137,10 +141,10 @@ def depth_bits(plane: IntArr, geo: list[_Pass], scale: DepthScale) -> float:
     """Estimated size (bits) of `encode_depth`'s output: the empirical conditional entropy of
     the same symbols given their contexts, plus ~log2 bits per escape. Lets the encoder pick a
     depth coding without running the range coder twice."""
-    flat = plane.ravel()
+    flat = padded(plane, np.int32)
     keys, extra = [], 0.0
     for p in geo:
-        v = flat[p.idx]
+        v = flat[p.rows, 1:-1][p.sel].astype(np.int64)
         ctx, pred, sign = _depth_model(p, flat)
         if p.d and scale.z_buckets:
             ctx = ctx + N_DEPTH_CTX * scale.bucket(pred)
@@ -169,13 +173,13 @@ def decode_depth(
     dec: object, shape: tuple[int, int], geo: list[_Pass], scale: DepthScale
 ) -> IntArr:
     """Mirror of `encode_depth`; returns the plane (0 outside the mask)."""
-    flat = np.zeros(shape[0] * shape[1], dtype=np.int64)
+    flat = np.zeros((shape[0] + PAD_ROWS, shape[1] + 2), dtype=np.int32)
     model = depth_model()
     for p in geo:
         ctx, pred, sign = _depth_model(p, flat)
         if p.d and scale.z_buckets:  # inverse / lattice units are already uniform in noise
             ctx = ctx + N_DEPTH_CTX * scale.bucket(pred)
-        u = entropy.decode(dec, ctx, model).astype(np.int64)
+        u = entropy.decode_escaped(dec, ctx, *model)
         esc = u == ESC
         u[esc] = ESC + entropy.decode_raw(dec, int(esc.sum()))
         res = _unzigzag(u)
@@ -183,8 +187,10 @@ def decode_depth(
         v[p.fallback] = np.cumsum(res[p.fallback])
         if v.shape[0] and (v.min() < 0 or v.max() >= MAX_DEPTH_UNITS):
             raise CodecError("corrupt depth stream: decoded depth out of range")
-        flat[p.idx] = v
-    return flat.reshape(shape)
+        view = flat[p.rows, 1:-1]
+        view[p.sel] = v
+    out: IntArr = flat[: shape[0], 1:-1].astype(np.int64)
+    return out
 
 
 def _encode_runs(enc: object, mask: BoolArr) -> None:

@@ -32,6 +32,7 @@ IntArr = npt.NDArray[np.int64]
 MAX_DEPTH_UNITS = 1 << 22
 LATTICE_SAMPLE = 20_000  # pixels sampled to find a lattice (verified on every pixel after)
 LATTICE_TOL = 1e-3  # max deviation from the lattice, in lattice steps (float32 depth ≈ 1e-5)
+LUT_MAX = 1 << 20  # lattice depths come from a table up to this many units
 N_ZBUCKETS = 8  # half-octave depth buckets from 0.5 m: noise and terraces scale with z²
 
 
@@ -59,9 +60,19 @@ class DepthScale:
         if self.lattice is not None:
             w0, s, tc = self.lattice
             zc = 1.0 / (w0 + (tc - 1) * s)
-            u = units.astype(np.float64)
-            far = units <= tc
-            z = np.where(far, 1.0 / (w0 + (np.minimum(u, tc) - 1.0) * s), zc - (u - tc) * self.step)
+            hi = int(units.max(initial=1))
+            if hi < LUT_MAX:  # one depth per unit, looked up (the units span a few thousand)
+                u = np.arange(hi + 1, dtype=np.float64)
+                lut = np.where(
+                    u <= tc, 1.0 / (w0 + (np.clip(u, 1, tc) - 1.0) * s), zc - (u - tc) * self.step
+                )
+                z = lut[units]
+            else:
+                u = units.astype(np.float64)
+                far = units <= tc
+                z = np.where(
+                    far, 1.0 / (w0 + (np.minimum(u, tc) - 1.0) * s), zc - (u - tc) * self.step
+                )
             if z.shape[0] and float(z.min()) <= 0.0:
                 raise CodecError("corrupt depth stream: depth units beyond the camera")
             return z
