@@ -187,8 +187,9 @@ def bench_organized(cloud: Cloud, budget: float, repeats: int, mode: str) -> dic
     per_point = float(np.linalg.norm(pts - cloud.points, axis=1).max())  # same raster order
     assert per_point <= budget * (1 + 1e-9), per_point
     sizes = codec.stream_sizes(data)
-    if mode == "auto":  # which depth coding the encoder kept (header flag 0x04 = inverse)
-        mode = "auto-inverse" if data[5] & 0x04 else "auto-linear"
+    if mode == "auto":  # which depth coding the encoder kept (flags 0x04 inverse, 0x08 lattice)
+        kept = "lattice" if data[5] & 0x08 else "inverse" if data[5] & 0x04 else "linear"
+        mode = f"auto-{kept}"
     return _row(
         cloud, "robocloud", f"organized-{mode}", budget * 1e3, geom_bytes=sizes["geometry"],
         total_bytes=len(data), encode_ms=enc_ms, decode_ms=dec_ms, encode_cpu_ms=enc_cpu,
