@@ -86,20 +86,54 @@ def _distance_bucket(codes: npt.NDArray[np.uint64]) -> IntArr:
     return levels
 
 
+COLOUR_MAIN = 32  # zigzag residuals 0..30 in the main models, 31 escapes to a tail model
+
+
 def _mag_lut(bits: int) -> IntArr:
-    m = 1 << bits
-    res = np.arange(m)
-    signed = np.where(res >= m // 2, m - res, res)
-    return np.minimum(np.searchsorted(np.array([1, 2, 4, 8]), signed, side="right"), 4)
+    """Magnitude bucket (0, 1, 2–3, 4–7, ≥ 8) of a zigzag residual."""
+    mag = (np.arange(1 << bits) + 1) // 2
+    return np.minimum(np.searchsorted(np.array([1, 2, 4, 8]), mag, side="right"), 4)
 
 
-def _models(bits: int) -> tuple[entropy.AdaptiveModel, ...]:
+Models = tuple[entropy.AdaptiveModel, entropy.AdaptiveModel | None]
+
+
+def _models(bits: int) -> tuple[Models, ...]:
+    """(main, tail) per channel; the tail only when the alphabet is over COLOUR_MAIN (a short
+    main alphabet decodes faster: the range decoder searches its CDF)."""
     m = 1 << bits
-    smooth = entropy.wrapped_laplace(m)
-    return tuple(
-        entropy.AdaptiveModel(n, m, smoother=smooth, smooth_below=COLOUR_SMOOTH_BELOW)
-        for n in (6, 30, 30)
-    )
+    a = min(m, COLOUR_MAIN)
+    smooth = entropy.zigzag_laplace(a)
+    out = []
+    for n in (6, 30, 30):
+        main = entropy.AdaptiveModel(n, a, smoother=smooth, smooth_below=COLOUR_SMOOTH_BELOW)
+        tail = None
+        if a < m:
+            tail = entropy.AdaptiveModel(
+                1, m - a + 1, smoother=entropy.geometric(m - a + 1), smooth_below=100.0
+            )
+        out.append((main, tail))
+    return tuple(out)
+
+
+def _encode(enc: object, sym: IntArr, ctx: IntArr, models: Models) -> None:
+    if models[1] is None:
+        entropy.encode(enc, sym, ctx, models[0])
+    else:
+        entropy.encode_escaped(enc, sym, ctx, models[0], models[1])
+
+
+def _decode(dec: object, ctx: IntArr, models: Models) -> IntArr:
+    if models[1] is None:
+        out: IntArr = entropy.decode(dec, ctx, models[0]).astype(np.intp)
+        return out
+    return entropy.decode_escaped(dec, ctx, models[0], models[1])
+
+
+def _zig(res: npt.NDArray[np.uint8], m: int) -> IntArr:
+    """Residuals mod m → zigzag of their signed value (−m/2..m/2 − 1)."""
+    r = res.astype(np.int64)
+    return entropy.zigzag(np.where(r >= m // 2, r - m, r))
 
 
 def encode_colour(
@@ -119,11 +153,12 @@ def encode_colour(
     dist = _distance_bucket(codes)
     lut = _mag_lut(bits)
     mg, mr, mb = _models(bits)
-    rg, rr, rb = res[:, 0], res[:, 1], res[:, 2]
-    entropy.encode(enc, rg, dist, mg)
+    m = 1 << bits
+    rg, rr, rb = _zig(res[:, 0], m), _zig(res[:, 1], m), _zig(res[:, 2], m)
+    _encode(enc, rg, dist, mg)
     bg = lut[rg]
-    entropy.encode(enc, rr, dist * 5 + bg, mr)
-    entropy.encode(enc, rb, dist * 5 + np.maximum(bg, lut[rr]), mb)
+    _encode(enc, rr, dist * 5 + bg, mr)
+    _encode(enc, rb, dist * 5 + np.maximum(bg, lut[rr]), mb)
 
 
 def decode_colour(dec: object, codes: npt.NDArray[np.uint64], bits: int) -> npt.NDArray[np.uint8]:
@@ -132,10 +167,11 @@ def decode_colour(dec: object, codes: npt.NDArray[np.uint64], bits: int) -> npt.
     dist = _distance_bucket(codes)
     lut = _mag_lut(bits)
     mg, mr, mb = _models(bits)
-    rg = entropy.decode(dec, dist, mg)
+    rg = _decode(dec, dist, mg)
     bg = lut[rg]
-    rr = entropy.decode(dec, dist * 5 + bg, mr)
-    rb = entropy.decode(dec, dist * 5 + np.maximum(bg, lut[rr]), mb)
+    rr = _decode(dec, dist * 5 + bg, mr)
+    rb = _decode(dec, dist * 5 + np.maximum(bg, lut[rr]), mb)
+    rg, rr, rb = (entropy.unzigzag(x.astype(np.int64)) for x in (rg, rr, rb))
     g = np.cumsum(rg) % m
     r = (np.cumsum(rr) + g) % m
     b = (np.cumsum(rb) + g) % m

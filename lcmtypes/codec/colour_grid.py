@@ -13,6 +13,7 @@ cost and takes the shading out of G, leaving its sensor noise.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
@@ -41,6 +42,7 @@ def _main_alphabet(m: int) -> int:
     return m if m <= 2 * (COLOUR_ESC + 1) else COLOUR_ESC + 1
 
 
+@functools.lru_cache(maxsize=16)
 def colour_prior(m: int) -> npt.NDArray[np.float64]:
     """A two-sided geometric prior (total weight 32) on zigzag residuals mod m, the escape
     symbol (if any) holding the tail."""

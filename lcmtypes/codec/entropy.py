@@ -86,6 +86,7 @@ class AdaptiveModel:
         return counts
 
 
+@functools.lru_cache(maxsize=64)  # pure: the same tables for every model of a kind
 def wrapped_laplace(
     modulus: int, weight: float = 24.0
 ) -> Callable[[npt.NDArray[np.float64], float], npt.NDArray[np.float64]]:
@@ -108,6 +109,7 @@ def wrapped_laplace(
     return smooth
 
 
+@functools.lru_cache(maxsize=64)
 def zigzag_laplace(
     alphabet: int, weight: float = 24.0
 ) -> Callable[[npt.NDArray[np.float64], float], npt.NDArray[np.float64]]:
@@ -172,6 +174,7 @@ def decode_escaped(
     return out
 
 
+@functools.lru_cache(maxsize=64)
 def geometric(
     alphabet: int, weight: float = 16.0
 ) -> Callable[[npt.NDArray[np.float64], float], npt.NDArray[np.float64]]:

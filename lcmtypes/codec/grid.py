@@ -80,15 +80,19 @@ def encode_organized(
     if not 1 <= colour_bits <= 8:
         raise CodecError(f"colour_bits {colour_bits} outside 1..8")
     try:
-        z = np.asarray(depth, dtype=np.float64)
+        z = np.asarray(depth)
+        if z.dtype not in (np.float32, np.float64):  # a float32 image is checked as it is
+            z = z.astype(np.float64)
     except (TypeError, ValueError) as exc:
         raise CodecError(f"depth is not a numeric array: {exc}") from exc
     if z.ndim != 2 or z.shape[0] > 65535 or z.shape[1] > 65535:
         raise CodecError(f"depth must be an (H, W) image, got shape {z.shape}")
     finite = np.isfinite(z)
-    if not finite.all() and nonfinite != "drop":
-        raise CodecError(f"{int((~finite).sum())} non-finite depth pixels; pass nonfinite='drop'")
-    z = np.where(finite, z, 0.0)
+    if not finite.all():
+        if nonfinite != "drop":
+            bad = int((~finite).sum())
+            raise CodecError(f"{bad} non-finite depth pixels; pass nonfinite='drop'")
+        z = np.where(finite, z, 0.0)
     if (z < 0).any():
         raise CodecError("negative depth values")
     valid = z > 0
@@ -119,7 +123,7 @@ def encode_organized(
     crop = valid[v0:v1, u0:u1]
     vv, uu = np.nonzero(crop)
     ray = np.sqrt(((uu + u0 - cx) / fx) ** 2 + ((vv + v0 - cy) / fy) ** 2 + 1.0)
-    zc = z[v0:v1, u0:u1][crop]
+    zc = z[v0:v1, u0:u1][crop].astype(np.float64)
     geo = organized.passes(crop)
     choices = []
     candidates = _candidates(zc, ray, max_error, depth_coding)

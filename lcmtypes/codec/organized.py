@@ -229,7 +229,7 @@ def _mask_contexts(mask: BoolArr, rows: IntArr, d: int) -> IntArr:
     """Context of every pixel of rows `rows` from the known rows `d` above and below: the two
     vertical neighbours and how many of their left/right neighbours are valid."""
     h = mask.shape[0]
-    m = np.pad(mask, ((0, 0), (1, 1))).astype(np.int64)
+    m = np.pad(mask, ((0, 0), (1, 1))).astype(np.int8)  # contexts < 26 fit int8
     up = m[rows - d]
     has_dn = (rows + d < h)[:, None]
     dn = m[np.minimum(rows + d, h - 1)] * has_dn
