@@ -172,10 +172,12 @@ def decode_colour(dec: object, codes: npt.NDArray[np.uint64], bits: int) -> npt.
     rr = _decode(dec, dist * 5 + bg, mr)
     rb = _decode(dec, dist * 5 + np.maximum(bg, lut[rr]), mb)
     rg, rr, rb = (entropy.unzigzag(x.astype(np.int64)) for x in (rg, rr, rb))
-    g = np.cumsum(rg) % m
-    r = (np.cumsum(rr) + g) % m
-    b = (np.cumsum(rb) + g) % m
-    q = np.stack([r, g, b], axis=1)
-    shift = 8 - bits
-    half = (1 << shift) >> 1
-    return ((q << shift) | half).astype(np.uint8)
+    mask = np.uint8(m - 1)  # uint8 sums wrap mod 256, and 2**bits divides 256
+    g = np.cumsum(rg.astype(np.uint8), dtype=np.uint8) & mask
+    shift = np.uint8(8 - bits)
+    half = np.uint8((1 << (8 - bits)) >> 1)
+    out = np.empty((g.shape[0], 3), dtype=np.uint8)
+    out[:, 0] = (((np.cumsum(rr.astype(np.uint8), dtype=np.uint8) + g) & mask) << shift) | half
+    out[:, 1] = (g << shift) | half
+    out[:, 2] = (((np.cumsum(rb.astype(np.uint8), dtype=np.uint8) + g) & mask) << shift) | half
+    return out

@@ -151,12 +151,9 @@ def _expand(occ: U8) -> LevelInfo:
             child=_CHILDREN_FLAT[occ.astype(np.intp) * 8],
             only_child=np.ones(n, dtype=np.bool_),
         )
-    parent = np.repeat(np.arange(n), pop)
-    first = np.cumsum(pop) - pop  # index of each node's first child
-    rank = np.arange(parent.shape[0]) - np.repeat(first, pop)
-    child = _CHILDREN_FLAT[np.repeat(occ.astype(np.intp) * 8, pop) + rank]
-    only = np.repeat(pop == 1, pop)
-    return LevelInfo(parent=parent, child=child, only_child=only)
+    bits = np.unpackbits(occ[:, None], axis=1, bitorder="little")  # (n, 8): child j occupied
+    parent, child = np.nonzero(bits)  # row-major: parents ascending, children ascending
+    return LevelInfo(parent=parent, child=child, only_child=(pop == 1)[parent])
 
 
 def sibling_counts(info: LevelInfo, parent_occ: U8) -> IntArr:
