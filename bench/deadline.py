@@ -27,7 +27,7 @@ import re
 import subprocess
 import sys
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 
 import numpy as np
@@ -58,6 +58,7 @@ async def simulator(*extra: str) -> AsyncIterator[str]:
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         env=env,
+        preexec_fn=_normal_priority,  # the stand-in for the Internet: not the edge's priority
     )
     assert proc.stdout is not None
     try:
@@ -69,6 +70,14 @@ async def simulator(*extra: str) -> AsyncIterator[str]:
     finally:
         proc.terminate()
         await proc.wait()
+
+
+def _normal_priority() -> None:
+    os.setpriority(os.PRIO_PROCESS, 0, 0)
+
+
+def _priority(nice: int) -> Callable[[], None]:
+    return lambda: os.setpriority(os.PRIO_PROCESS, 0, nice)
 
 
 def established_to(port: int) -> int:
@@ -392,8 +401,30 @@ def main() -> int:
     ap.add_argument(
         "--dispatcher",
         choices=["thread", "process", "loop"],
-        default="thread",
-        help="where requests run: an I/O thread (default), a child process, the answering loop",
+        default="process",
+        help="where requests run: a child process (default, as the daemon), an I/O thread, "
+        "the answering loop",
+    )
+    ap.add_argument(
+        "--load",
+        type=int,
+        default=0,
+        help="CPU hogs (busy-loop processes) running during the bench, to measure the "
+        "deadline on a loaded machine",
+    )
+    ap.add_argument(
+        "--load-nice",
+        type=int,
+        default=0,
+        help="nice value of the hogs (0: foreign load; the daemon's own recognition workers "
+        "run at work.worker_nice = 10)",
+    )
+    ap.add_argument(
+        "--nice",
+        type=int,
+        default=0,
+        help="nice value of the answering process (deploy/robocloud-edge.service: Nice=-5; "
+        "negative values need root or CAP_SYS_NICE)",
     )
     ap.add_argument("--service", choices=["google", "cloudsight", "both"], default="both")
     args = ap.parse_args()
@@ -412,7 +443,24 @@ def main() -> int:
                     f"{r['degraded_day_asked']:4d}"
                 )
         return 0
-    out = asyncio.run(bench(args))
+    if args.nice:
+        os.setpriority(os.PRIO_PROCESS, 0, args.nice)
+    hogs = [
+        subprocess.Popen(
+            [sys.executable, "-c", "while True: pass"], preexec_fn=_priority(args.load_nice)
+        )
+        for _ in range(args.load)
+    ]
+    try:
+        out = asyncio.run(bench(args))
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    out["load_hogs"] = args.load
+    out["load_nice"] = args.load_nice
+    out["nice"] = args.nice
+    out["load_average_after"] = [round(x, 2) for x in os.getloadavg()]
     if args.json:
         print(json.dumps(out))
         return 0

@@ -62,7 +62,7 @@ def make_app(cfg: EdgeConfig) -> web.Application:
             max_workers=cfg.work.n_workers(),
             mp_context=multiprocessing.get_context("spawn"),
             initializer=worker.init,
-            initargs=(cfg.work.model_dir, cfg.work.detector_dir),
+            initargs=(cfg.work.model_dir, cfg.work.detector_dir, cfg.work.worker_nice),
         )
         state["pool"] = pool
         yield
@@ -84,7 +84,9 @@ def make_app(cfg: EdgeConfig) -> web.Application:
         from edge_server.recognition import Recognizer
 
         recognizer = Recognizer.from_model_dir(Path(cfg.work.model_dir))
-        kb = KnowledgeBase.open(cfg.learn.db_path or cfg.map.db_path, recognizer=recognizer)
+        kb = KnowledgeBase.open(
+            cfg.learn.db_path or cfg.map.db_path, cfg.learn.knowledge(), recognizer=recognizer
+        )
         state["kb"] = kb
         yield
         kb.close()

@@ -19,11 +19,14 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from edge_server.cloud.config import CloudConfig
 from edge_server.cloud.config import from_mapping as cloud_from_mapping
-from edge_server.errors import CloudConfigError, ConfigError
+from edge_server.errors import CloudConfigError, ConfigError, EdgeError
+
+if TYPE_CHECKING:
+    from edge_server.knowledge.learner import KnowledgeConfig
 
 
 def _check(ok: bool, name: str, why: str) -> None:
@@ -66,16 +69,19 @@ class WorkConfig:
     """model_dir: the 3D recogniser (model_card.json + ONNX); detector_dir: the 2D detector for
     RC_IMAGE frames ("" = the 2D path is off); psi_thr_2d: its Ψthr (softmax; the paper: 0.7);
     min_view_agreement: an object is doubtful when fewer than this share of its views name the
-    fused label (0 = off); workers: recognition processes
-    (0 = one per core); queue_size: views waiting for a worker before new ones are answered
-    `busy`; max_open_requests: objects in progress at once; view_timeout_s: how long after an
-    object's last view the edge stops waiting for the rest; heartbeat_s: RC_STATUS period."""
+    fused label (0 = off); workers: recognition processes (0 = one per core); worker_nice: how
+    much lower the workers' CPU priority is than the daemon's (0-19; the loop that answers
+    deadlines must not queue behind them); queue_size: views waiting for a worker before new
+    ones are answered `busy`; max_open_requests: objects in progress at once; view_timeout_s:
+    how long after an object's last view the edge stops waiting for the rest; heartbeat_s:
+    RC_STATUS period."""
 
     model_dir: str = "models/recognition"
     detector_dir: str = ""
     psi_thr_2d: float = 0.7
     min_view_agreement: float = 0.5
     workers: int = 0
+    worker_nice: int = 10
     queue_size: int = 64
     max_open_requests: int = 256
     view_timeout_s: float = 5.0
@@ -83,6 +89,7 @@ class WorkConfig:
 
     def __post_init__(self) -> None:
         _check(self.workers >= 0, "work.workers", "must be >= 0")
+        _check(0 <= self.worker_nice <= 19, "work.worker_nice", "must be in [0, 19]")
         _check(0.0 <= self.psi_thr_2d <= 1.0, "work.psi_thr_2d", "must be in [0, 1]")
         _check(
             0.0 <= self.min_view_agreement <= 1.0, "work.min_view_agreement", "must be in [0, 1]"
@@ -118,10 +125,44 @@ class MapConfig:
 @dataclass(frozen=True)
 class LearnConfig:
     """The knowledge loop (docs/knowledge.md): enabled keeps what the public cloud teaches;
-    db_path: its SQLite store ("" = the map's database file, so both survive together)."""
+    db_path: its SQLite store ("" = the map's database file, so both survive together).
+    Guards (knowledge.guards.GuardConfig): min_score — a scored answer's service score in
+    [0, 1]; min_agree — weight of agreeing answers a label needs (≥ 1); min_services —
+    distinct services. Lookup (knowledge.learner.KnowledgeConfig): min_view_share — share of
+    an object's views in (0, 1] that must vote the learned label; min_psi — a view votes with
+    S above this, in [0, 1); audit_every — every n-th learned answer is re-asked in the
+    background (0 = never). Out-of-range values are refused at start-up (ConfigError)."""
 
     enabled: bool = True
     db_path: str = ""
+    min_score: float = 0.6
+    min_agree: float = 2.0
+    min_services: int = 1
+    min_view_share: float = 0.5
+    min_psi: float = 0.1
+    audit_every: int = 0
+
+    def __post_init__(self) -> None:
+        self.knowledge()  # validates (GuardConfig / KnowledgeConfig raise ConfigError/…)
+
+    def knowledge(self) -> KnowledgeConfig:
+        """The `KnowledgeConfig` these settings describe."""
+        from edge_server.knowledge.guards import GuardConfig
+        from edge_server.knowledge.learner import KnowledgeConfig
+
+        try:
+            guards = GuardConfig(
+                min_score=self.min_score, min_agree=self.min_agree, min_services=self.min_services
+            )
+            cfg: KnowledgeConfig = KnowledgeConfig(
+                guards=guards,
+                min_view_share=self.min_view_share,
+                min_psi=self.min_psi,
+                audit_every=self.audit_every,
+            )
+        except EdgeError as exc:
+            raise ConfigError(f"learn: {exc}") from exc
+        return cfg
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import ctypes
 import logging
 import math
+import os
 import signal
 import time
 from dataclasses import dataclass
@@ -60,10 +61,17 @@ def _die_with_parent() -> None:
         log.debug("prctl(PR_SET_PDEATHSIG) unavailable")
 
 
-def init(model_dir: str, detector_dir: str = "") -> None:
-    """Process-pool initializer: load the models once per worker."""
+def init(model_dir: str, detector_dir: str = "", nice: int = 0) -> None:
+    """Process-pool initializer: load the models once per worker. nice: added to the worker's
+    priority (0-19), so that on a busy edge the daemon's event loop, which answers the public
+    cloud's deadlines, preempts its own recognition work (docs/cloud.md, deadline)."""
     global _recognizer, _detector
     _die_with_parent()
+    if nice:
+        try:
+            os.nice(nice)
+        except OSError as exc:  # never fatal: only the priority is lost
+            log.warning("worker: cannot lower priority by %d: %s", nice, exc)
     _recognizer = Recognizer.from_model_dir(Path(model_dir))
     if detector_dir:
         from edge_server.detection import Detector

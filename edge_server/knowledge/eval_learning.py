@@ -1,6 +1,7 @@
 """`robocloud eval learning`: does the knowledge loop keep what the public cloud teaches?
 
-    robocloud eval learning [--json] [--docs docs] [--runs 3] [--instances 10] [--poison 0.3]
+    robocloud eval learning [--json] [--docs docs] [--split test|tune] [--runs 5]
+        [--instances 20] [--poison 0.3]
 
 Objects: `--instances` instances of each class the mission model was not trained on (teddy,
 bunny) and `--known-instances` held-out instances of each known class, rendered once
@@ -44,7 +45,16 @@ AUDIT_EVERY = 5
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model-dir", type=Path, default=Path("models/recognition"))
-    p.add_argument("--cache", type=Path, default=Path("out/learning/encounters.npz"))
+    p.add_argument(
+        "--split",
+        choices=("test", "tune"),
+        default="test",
+        help="test: unfamiliar instances 20-39 and fresh renders of the known ones (reported); "
+        "tune: instances 0-19, on which the lookup thresholds were chosen",
+    )
+    p.add_argument(
+        "--cache", type=Path, default=None, help="default out/learning/encounters_<split>.npz"
+    )
     p.add_argument("--instances", type=int, default=20, help="per unfamiliar class")
     p.add_argument("--known-instances", type=int, default=2, help="per known class (held out)")
     p.add_argument("--runs", type=int, default=5)
@@ -114,16 +124,22 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     from firmware_bridge.sim.meshes import catalog
 
     t_start = time.perf_counter()
+    # the split moves the unfamiliar instances (and every render seed): the lookup thresholds
+    # (KnowledgeConfig) were chosen on "tune"; "test" is what the docs report
+    first, seed0 = (20, 500) if args.split == "test" else (0, 0)
     jobs = [
-        (c, i, 7000 + 100 * k + i) for k, c in enumerate(UNFAMILIAR) for i in range(args.instances)
+        (c, first + i, 7000 + seed0 + 100 * k + i)
+        for k, c in enumerate(UNFAMILIAR)
+        for i in range(args.instances)
     ]
     for ci, (cname, c) in enumerate(sorted(catalog().items())):
         if c.kind == "known":
             jobs += [
-                (cname, c.instances - 1 - j, 9000 + 50 * ci + j)
+                (cname, c.instances - 1 - j, 9000 + seed0 + 50 * ci + j)
                 for j in range(args.known_instances)
             ]
-    encs = build(jobs, args.cache, args.workers)
+    cache = args.cache or Path(f"out/learning/encounters_{args.split}.npz")
+    encs = build(jobs, cache, args.workers)
     # the mission cloud as the edge daemon runs it: an object is also doubtful when fewer than
     # half of its views name the fused label (work.min_view_agreement = 0.5); `m_plain` is the
     # fusion alone, kept as a what-if
@@ -246,6 +262,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
             "views_per_object": 4,
         },
         "service": args.service,
+        "split": args.split,
         "runs": args.runs,
         "guards": guards.__dict__,
         "model_dir": str(args.model_dir),

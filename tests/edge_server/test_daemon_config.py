@@ -20,6 +20,33 @@ def test_example_config_loads() -> None:
     assert cfg.cloud.gate.psi_thr == 1.0
 
 
+def test_learn_settings_reach_the_knowledge_config() -> None:
+    cfg = from_mapping({"learn": {"min_agree": 3, "min_view_share": 0.75, "audit_every": 5}})
+    kc = cfg.learn.knowledge()
+    assert kc.guards.min_agree == 3.0 and kc.min_view_share == 0.75 and kc.audit_every == 5
+    example = load(ROOT / "deploy" / "edge.toml").learn.knowledge()
+    assert example.min_view_share == 0.5 and example.guards.min_agree == 2.0
+
+
+def test_recognition_workers_run_at_lower_priority() -> None:
+    """work.worker_nice: the pool's initializer lowers each worker's CPU priority."""
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    from edge_server.daemon import worker
+
+    mine = os.getpriority(os.PRIO_PROCESS, 0)
+    with ProcessPoolExecutor(
+        1,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=worker.init,
+        initargs=(str(ROOT / "models" / "recognition"), "", 7),
+    ) as pool:
+        theirs = pool.submit(os.getpriority, os.PRIO_PROCESS, 0).result(timeout=120)
+    assert theirs == min(19, mine + 7)
+
+
 @pytest.mark.parametrize(
     ("data", "field"),
     [
@@ -30,6 +57,10 @@ def test_example_config_loads() -> None:
         ({"map": {"merge_radius_m": -1}}, "map.merge_radius_m"),
         ({"map": {"bogus": 1}}, "map"),
         ({"cloud": {"gate": {"psi_thr": 2}}}, "cloud.gate.psi_thr"),
+        ({"work": {"worker_nice": 20}}, "work.worker_nice"),
+        ({"learn": {"min_view_share": 0.0}}, "learn"),
+        ({"learn": {"min_agree": 0.5}}, "learn"),
+        ({"learn": {"min_score": 1.5}}, "learn"),
         ({"nonsense": {}}, "top-level"),
     ],
 )
