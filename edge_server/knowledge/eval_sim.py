@@ -79,22 +79,24 @@ class Mission:
     def public(
         self, crop: bytes, rng: np.random.Generator, poison: float, mode: str = "uniform"
     ) -> tuple[str, float]:
-        """(mapped label, score) of the simulated public cloud for a crop. Poisoned answers are
-        drawn uniformly from the other public names ("uniform") or only from names that do not
-        map to a mission class ("confusable": the known-class guard cannot refuse them)."""
+        """(mapped label, score) of the simulated public cloud for a crop. Poisoning is the
+        simulator's own `wrong_label` fault (probability `poison`): the top name is replaced
+        by one drawn uniformly from the other public names ("uniform") or only from names that
+        do not map to a mission class ("confusable": the known-class guard cannot refuse them),
+        with the same score."""
+        from edge_server.cloud.simulator.model import wrong_label
+
         if crop not in self._cache:
             from edge_server.cloud.simulator.recogniser import decode_image
 
             self._cache[crop] = self.cloud.predict(decode_image(crop))
         p = self._cache[crop]
         names = self.cloud.public_names
-        top = int(np.argmax(p))
-        score = float(p[top])
-        pool = range(len(names)) if mode == "uniform" else self.confusable
-        wrong = [i for i in pool if i != top]
+        ranked = tuple((names[i], float(p[i])) for i in np.argsort(-p))
         if rng.random() < poison:
-            top = int(rng.choice(wrong))
-        text = names[top]
+            pool = names if mode == "uniform" else [names[i] for i in self.confusable]
+            ranked = wrong_label(ranked, rng, pool)
+        text, score = ranked[0]
         return self.synonyms.lookup(text) or text.lower(), score
 
 

@@ -152,9 +152,23 @@ def test_google_fault_skipped_and_malformed() -> None:
     assert status == 200 and isinstance(body, bytes)
 
 
+def test_wrong_label_fault_names_another_object_with_the_same_score() -> None:
+    _, right, _ = g(_req())
+    _, wrong, _ = g(_req(), faults=FaultModel(wrong_label=1.0))
+    (r_obj,), (w_obj,) = (x["responses"][0]["localizedObjectAnnotations"] for x in (right, wrong))
+    assert w_obj["name"] != r_obj["name"] and w_obj["score"] == r_obj["score"]
+    assert wrong["responses"][0]["labelAnnotations"][0]["description"] == w_obj["name"]
+    cs = asyncio.run(
+        _cs(steps=1, latency=LatencyModel(fixed_s=0.0), faults=FaultModel(wrong_label=1.0))
+    )
+    assert cs[1][1]["status"] == "completed" and cs[1][1]["name"] != "coffee cup"
+
+
 def test_fault_model_validates() -> None:
     with pytest.raises(CloudConfigError):
         FaultModel(hang=0.7, http_500=0.6)
+    with pytest.raises(CloudConfigError):
+        FaultModel(wrong_label=1.5)
     with pytest.raises(CloudConfigError):
         LatencyModel(scale=0)
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from edge_server.cloud.simulator.model import wrong_label
 from edge_server.cloud.synonyms import SynonymTable
 from edge_server.knowledge.guards import GuardConfig
 from edge_server.knowledge.learner import KnowledgeBase, KnowledgeConfig
@@ -16,7 +17,7 @@ from tests.edge_server import knowledge_support as ks
 #: what the poisoned cloud may say instead: known names, the other unfamiliar kind, free text
 NAMES = ["box", "tin can", "soccer ball", "torus", "cone", "toy"]
 POISON = 0.3
-BOUND = 0.15  # measured 0.103 here (3 of 29); min_agree=1: 0.5 (4 of 8)
+BOUND = 0.15  # measured 0.0 here (0 of 17 accepted); min_agree=1: 0.5 (4 of 8)
 
 
 def run(tmp: Path, guards: GuardConfig, seed: int) -> tuple[int, int, int]:
@@ -37,8 +38,8 @@ def run(tmp: Path, guards: GuardConfig, seed: int) -> tuple[int, int, int]:
             wrong_answers += hit.label != kind
             continue
         label = kind
-        if rng.random() < POISON:
-            label = str(rng.choice([n for n in NAMES if n != kind]))
+        if rng.random() < POISON:  # the simulator's wrong_label fault, over NAMES
+            label = wrong_label(((kind, 0.9),), rng, NAMES)[0][0]
         truth[f"q{i}"] = kind
         kb.teach(label, "google", 0.9, v, "r", f"q{i}", float(i))
     acc = kb.accepted()

@@ -111,7 +111,7 @@ async def post_image(request: web.Request) -> web.StreamResponse:
         if bad is not None or image is None:
             return error(422, bad)
         try:
-            pred = state.predict(image)
+            pred = state.answer(image)
         except BadImage:
             return error(422, {"image": ["is not a valid image"]})
         fault = state.fault()

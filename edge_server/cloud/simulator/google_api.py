@@ -128,7 +128,7 @@ def annotate_one(state: SimState, req: Any, i: int) -> dict[str, Any]:
         return {"error": {"code": 3, "message": "No image content or image source given."}}
     data = decode_content(content, f"{where}.image.content")
     try:
-        pred = state.predict(data)
+        pred = state.answer(data)
     except BadImage:
         return {"error": {"code": 3, "message": "Bad image data."}}
     out: dict[str, Any] = {}

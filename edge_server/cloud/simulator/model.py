@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,7 +87,11 @@ class Fault(enum.Enum):
 
 @dataclass(frozen=True)
 class FaultModel:
-    """Probability of each fault per request (the rest answer normally); sum <= 1."""
+    """Probability of each fault per request (the rest answer normally); sum <= 1.
+
+    wrong_label is drawn independently, on top: with that probability an answered request names
+    a wrong object (`wrong_label()`: its top name swapped for another of the recogniser's
+    public names, the score kept) — the poisoning the knowledge loop's guards must resist."""
 
     hang: float = 0.0
     http_500: float = 0.0
@@ -96,12 +101,15 @@ class FaultModel:
     timeout: float = 0.0
     malformed: float = 0.0
     slow_body: float = 0.0
+    wrong_label: float = 0.0
     retry_after_s: float = 1.0
 
     def __post_init__(self) -> None:
         probs = self._probs()
         if any(p < 0 for p in probs) or sum(probs) > 1 + 1e-9:
             raise CloudConfigError("sim.faults: probabilities must be >= 0 and sum to <= 1")
+        if not 0.0 <= self.wrong_label <= 1.0:
+            raise CloudConfigError("sim.faults: wrong_label must be in [0, 1]")
 
     def _probs(self) -> list[float]:
         return [
@@ -121,3 +129,20 @@ class FaultModel:
                 return fault
             u -= p
         return Fault.NONE
+
+
+def wrong_label(
+    ranked: tuple[tuple[str, float], ...],
+    rng: np.random.Generator,
+    pool: Sequence[str] | None = None,
+) -> tuple[tuple[str, float], ...]:
+    """`ranked` ((name, score), best first) with the top name replaced by a wrong one, drawn
+    uniformly from `pool` (default: every other name in `ranked`); the top score is kept, so a
+    score threshold alone cannot tell. The replaced name leaves the ranking."""
+    top, score = ranked[0]
+    names = [n for n in (pool if pool is not None else [n for n, _ in ranked]) if n != top]
+    if not names:
+        return ranked
+    wrong = names[int(rng.integers(len(names)))]
+    rest = tuple((n, s) for n, s in ranked[1:] if n != wrong)
+    return ((wrong, score), *rest)

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from edge_server.cloud.simulator.model import Fault, FaultModel, LatencyModel
+from edge_server.cloud.simulator.model import Fault, FaultModel, LatencyModel, wrong_label
 from edge_server.cloud.simulator.recogniser import CropRecogniser, decode_image
 from edge_server.errors import CloudConfigError
 
@@ -105,6 +105,15 @@ class SimState:
         self._cache[key] = pred
         if len(self._cache) > 1024:
             self._cache.popitem(last=False)
+        return pred
+
+    def answer(self, data: bytes) -> Prediction:
+        """`predict`, with the `wrong_label` fault applied (counted as fault_wrong_label)."""
+        pred = self.predict(data)
+        p = self.cfg.faults.wrong_label
+        if p > 0.0 and float(self.rng.random()) < p:
+            self.counts["fault_wrong_label"] += 1
+            return Prediction(wrong_label(pred.ranked, self.rng))
         return pred
 
     async def sleep(self, seconds: float) -> None:
