@@ -109,50 +109,70 @@ def channels_from_planes(planes: list[npt.NDArray[Any]], bits: int) -> list[npt.
     return [(planes[1] - m // 2 + g) & (m - 1), g, (planes[2] - m // 2 + g) & (m - 1)]
 
 
-def _spatial(p: _Pass, plane: npt.NDArray[np.int16]) -> tuple[IntArr, IntArr]:
-    """(context, prediction) of every pixel of a colour pass; `plane` is the padded int16 plane.
-    Computed on whole rows (views of the rows d above and below), then the pass's valid pixels
-    are taken."""
+KERNELS = 3  # 0 switched (mean, edge-directed across clear edges), 1 mean, 2 edge-directed
+
+
+def _spatial(
+    p: _Pass, plane: npt.NDArray[np.int16], kernels: tuple[int, ...]
+) -> tuple[IntArr, list[IntArr]]:
+    """(context, [prediction per kernel in `kernels`]) of every pixel of a colour pass;
+    `plane` is the padded int16 plane. Computed on whole rows (views of the rows d above and
+    below), then the pass's valid pixels are taken. Where the six neighbours (above, below
+    and their left/right) are known, the kernels are: 1, their weighted mean (2, 1, 1)/8 —
+    it averages a noisy plane's sensor noise; 2, the mean of the pair (vertical or diagonal)
+    that agrees best — sharper on noise-free planes (chroma); 0, 1 switching to 2 across a
+    clear edge. Elsewhere: the mean of above/below, or the one that is known."""
     n = p.fallback.shape[0]
     if p.d == 0:
-        return np.zeros(n, np.int64), np.zeros(n, np.int64)
+        return np.zeros(n, np.int64), [np.zeros(n, np.int64) for _ in kernels]
     up, dn = plane[p.up, 1:-1], plane[p.dn, 1:-1]
     both = p.up_ok & p.dn_ok
     dv = np.abs(up - dn)
     ctx = np.where(both, _CDIFF_LUT[np.minimum(dv, 15)], 9)
-    pred = np.where(both, (up + dn + 1) >> 1, np.where(p.up_ok, up, np.where(p.dn_ok, dn, 0)))
-    # smooth interior: weighted mean of 6 neighbours averages the sensor noise
+    base = np.where(both, (up + dn + 1) >> 1, np.where(p.up_ok, up, np.where(p.dn_ok, dn, 0)))
     ul, ur, dl, dr = plane[p.up, :-2], plane[p.up, 2:], plane[p.dn, :-2], plane[p.dn, 2:]
     sv, s1, s2 = up + dn, ul + dr, ur + dl
     d1, d2 = np.abs(ul - dr), np.abs(ur - dl)
     m12 = np.minimum(d1, d2)
-    best = np.minimum(dv, m12)
-    pair = np.where(dv <= m12, sv, np.where(d1 <= d2, s1, s2))  # edge-directed pair sum
-    edge = np.maximum(dv, np.maximum(d1, d2)) > 2 * best + EDGE_T
-    pred6 = np.where(edge, (pair + 1) >> 1, (2 * sv + s1 + s2 + 4) >> 3)
+    mean = (2 * sv + s1 + s2 + 4) >> 3
+    pair = np.where(dv <= m12, sv, np.where(d1 <= d2, s1, s2))  # the best-agreeing pair's sum
+    directed = (pair + 1) >> 1
+    preds = []
+    for k in kernels:
+        if k == 0:
+            edge = np.maximum(dv, np.maximum(d1, d2)) > 2 * np.minimum(dv, m12) + EDGE_T
+            six = np.where(edge, directed, mean)
+        else:
+            six = mean if k == 1 else directed
+        preds.append(np.where(p.all6, six, base)[p.sel].astype(np.int64))
     act = dv + np.abs(ul - ur) + np.abs(dl - dr) + np.abs(ul - dl)
-    pred = np.where(p.all6, pred6, pred)
     ctx = np.where(p.all6, _CACT_LUT[np.minimum(act, 31)], ctx)
     c: IntArr = ctx[p.sel].astype(np.int64)
     c[p.fallback] = 0
-    return c, pred[p.sel].astype(np.int64)
+    return c, preds
 
 
 def _signed(r: IntArr, m: int) -> IntArr:
     return ((r + m // 2) & (m - 1)) - m // 2
 
 
-def _residuals(plane: IntArr, geo: list[_Pass], m: int) -> list[tuple[IntArr, IntArr]]:
-    """(context, signed spatial residual) of every pass of `plane` (ints 0..m − 1)."""
-    flat = padded(plane, np.int16)
-    out = []
+def _residuals(
+    plane: npt.NDArray[Any], geo: list[_Pass], m: int, kernels: tuple[int, ...]
+) -> list[list[tuple[IntArr, IntArr]]]:
+    """Per kernel in `kernels`, (context, signed spatial residual) of every pass of `plane`
+    (ints 0..m − 1; `plane` may already be padded int16)."""
+    flat = (
+        plane if plane.dtype == np.int16 and plane.shape[0] > len(geo) else padded(plane, np.int16)
+    )
+    out: list[list[tuple[IntArr, IntArr]]] = [[] for _ in kernels]
     for p in geo:
         v = flat[p.rows, 1:-1][p.sel].astype(np.int64)
-        ctx, pred = _spatial(p, flat)
-        res = v - pred
-        chain: IntArr = v[p.fallback].astype(np.int64)
-        res[p.fallback] = np.diff(chain, prepend=0)
-        out.append((ctx, _signed(res.astype(np.int64), m)))
+        ctx, preds = _spatial(p, flat, kernels)
+        chain = np.diff(v[p.fallback], prepend=0)
+        for k, pred in enumerate(preds):
+            res = v - pred
+            res[p.fallback] = chain
+            out[k].append((ctx, _signed(res, m)))
     return out
 
 
@@ -169,18 +189,57 @@ def _from_guide(g: IntArr, alpha: int) -> IntArr:
     return out
 
 
+def _cost(res: list[tuple[IntArr, IntArr]]) -> int:
+    """Sum of |residual|: for two-sided geometric residuals their coded size grows with it."""
+    return sum(int(np.abs(r).sum()) for _, r in res)
+
+
+SAMPLE_D = 4  # kernels are chosen on the pass of rows 4 mod 8 (an eighth of the pixels)
+SWITCH_GAIN = 0.97  # a guided plane leaves its guide's kernel only to save > 3 % (decode cost)
+
+
+def _choose_kernels(planes: list[IntArr], geo: list[_Pass], m: int) -> list[int]:
+    """Kernels for the planes in CODE_ORDER, chosen on the sample pass (rows SAMPLE_D mod
+    2·SAMPLE_D) by the residuals' size after the inter-channel step; a guided
+    plane is predicted with the same kernel as the guide residual it uses."""
+    sample = [p for p in geo if p.d == SAMPLE_D] or geo
+    every = tuple(range(KERNELS))
+    first = _residuals(planes[CODE_ORDER[0]], sample, m, every)
+    kernels = [min(every, key=lambda k: _cost(first[k]))]
+    for i in CODE_ORDER[1:]:
+        costs = []
+        for k, res in enumerate(_residuals(planes[i], sample, m, every)):
+            guide = [r for _, r in first[k]]
+            a = _fit_alpha(guide, res)
+            out = [(c, r - _from_guide(g, a)) for (c, r), g in zip(res, guide, strict=True)]
+            costs.append(_cost(out))
+        k = min(every, key=lambda j: costs[j])
+        kernels.append(k if costs[k] < SWITCH_GAIN * costs[kernels[0]] else kernels[0])
+    return kernels
+
+
 def encode_colour(enc: object, planes: list[IntArr], geo: list[_Pass], bits: int) -> None:
-    """Code the three planes of `colour_planes` (ints 0..2**bits − 1) on the passes `geo`."""
+    """Code the three planes of `colour_planes` (ints 0..2**bits − 1) on the passes `geo`:
+    R − G with its kernel, then B − G and G, each with its kernel and the guide's residual
+    under that kernel times α (kernels and factors first in the stream)."""
     m = 1 << bits
-    res = [_residuals(planes[i], geo, m) for i in CODE_ORDER]
-    guide = [r for _, r in res[0]]
-    alphas = [_fit_alpha(guide, r) for r in res[1:]]
-    entropy.encode_raw(enc, np.array([a + ALPHA_MAX for a in alphas]))
-    for k, plane_res in enumerate(res):
+    kernels = _choose_kernels(planes, geo, m)
+    guide_plane = padded(planes[CODE_ORDER[0]], np.int16)
+    need = tuple(dict.fromkeys(kernels))
+    guides = dict(zip(need, _residuals(guide_plane, geo, m, need), strict=True))
+    chosen, alphas = [guides[kernels[0]]], []
+    for i, k in zip(CODE_ORDER[1:], kernels[1:], strict=True):
+        res = _residuals(planes[i], geo, m, (k,))[0]
+        guide = [r for _, r in guides[k]]
+        a = _fit_alpha(guide, res)
+        alphas.append(a)
+        chosen.append(
+            [(c, _signed(r - _from_guide(g, a), m)) for (c, r), g in zip(res, guide, strict=True)]
+        )
+    entropy.encode_raw(enc, np.array([a + ALPHA_MAX for a in alphas] + kernels))
+    for plane_res in chosen:
         models = colour_models(m)
-        for j, (ctx, r) in enumerate(plane_res):
-            if k:
-                r = _signed(r - _from_guide(guide[j], alphas[k - 1]), m)
+        for ctx, r in plane_res:
             _encode_plane(enc, entropy.zigzag(r), ctx, models)
 
 
@@ -189,27 +248,38 @@ def decode_colour(
 ) -> list[npt.NDArray[np.int16]]:
     """Mirror of `encode_colour`; returns the (h, w) int16 planes in `colour_planes` order."""
     m = 1 << bits
-    raw = entropy.decode_raw(dec, 2) - ALPHA_MAX
+    head = entropy.decode_raw(dec, 5)
+    raw = head[:2] - ALPHA_MAX
     if int(np.abs(raw).max()) >= ALPHA_MAX:
         raise CodecError(
             f"corrupt colour stream: inter-channel factors {raw.tolist()} out of range"
         )
+    if int(head[2:].max()) >= KERNELS:
+        raise CodecError(f"corrupt colour stream: unknown prediction kernels {head[2:].tolist()}")
     alphas = [int(a) for a in raw]
+    kernels = [int(k) for k in head[2:]]
+    guide_plane = np.zeros((0, 0), np.int16)
     out: list[npt.NDArray[np.int16]] = [np.zeros((0, 0), np.int16)] * 3
-    guide: list[IntArr] = []
+    guides: dict[int, list[IntArr]] = {}
     for k, i in enumerate(CODE_ORDER):
+        kern = kernels[k]
+        if k and kern not in guides:  # the guide's residual under this plane's kernel
+            guides[kern] = [r for _, r in _residuals(guide_plane, geo, m, (kern,))[0]]
         flat = np.zeros((shape[0] + PAD_ROWS, shape[1] + 2), dtype=np.int16)
         models = colour_models(m)
+        decoded = []
         for j, p in enumerate(geo):
-            ctx, pred = _spatial(p, flat)
+            ctx, (pred,) = _spatial(p, flat, (kern,))
             r = entropy.unzigzag(_decode_plane(dec, ctx, models))
             if k:
-                r = r + _from_guide(guide[j], alphas[k - 1])
+                r = r + _from_guide(guides[kern][j], alphas[k - 1])
             else:
-                guide.append(_signed(r, m))
+                decoded.append(_signed(r, m))
             v = (pred + r) & (m - 1)
             v[p.fallback] = np.cumsum(r[p.fallback]) & (m - 1)
             view = flat[p.rows, 1:-1]
             view[p.sel] = v
+        if not k:
+            guide_plane, guides[kern] = flat, decoded
         out[i] = flat[: shape[0], 1:-1]
     return out

@@ -1,8 +1,9 @@
 """Organized-mode API: encode a depth image's cloud on its pixel grid, decode it back.
 
-The plane coders live in organized.py; this module quantises depth (inverse or linear, always
-within `max_error` of each pixel's back-projection), picks the bounding box and assembles the
-payload. See docs/codec.md.
+The plane coders live in organized.py (mask, depth) and colour_grid.py (colour); the depth
+quantisers (lattice, inverse, linear — always within `max_error` of each pixel's
+back-projection) in quantise.py. This module picks the quantiser and the bounding box and
+assembles the payload. See docs/codec.md.
 """
 
 from __future__ import annotations

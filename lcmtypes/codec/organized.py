@@ -1,8 +1,9 @@
 """Organized mode: the plane coders for a depth camera's cloud on its pixel grid.
 
 A cloud back-projected from a depth image is fixed by which pixels are valid and one depth per
-pixel; the octree cannot see the pixel lattice, this mode can. grid.py quantises depth (in 1/z
-or z, always within `max_error` of each pixel's back-projection) and calls these coders.
+pixel; the octree cannot see the pixel lattice, this mode can. grid.py quantises depth
+(quantise.py: integer units, always within `max_error` of each pixel's back-projection) and
+calls these coders.
 
 Streams, all vectorised (no per-pixel Python):
 - mask: the valid pixels inside their bounding box (`encode_mask`: one run, or interlaced rows
@@ -13,6 +14,9 @@ Streams, all vectorised (no per-pixel Python):
   the pixel above, the residual's sign aligned with (below − above) and |below − above| as the
   context, so a pixel on the same disparity terrace as a neighbour costs a fraction of a bit.
   Colour planes are coded by colour_grid.py on the same passes.
+Planes live in a zero frame (`padded`), so a pass's neighbours are row views, not gathers;
+residuals are zigzag symbols in a 16-symbol main alphabet whose last symbol escapes to a tail
+model (constriction's range decoder searches the CDF: a short one decodes ~1.5× faster).
 """
 
 from __future__ import annotations

@@ -236,18 +236,46 @@ def test_malformed_lattice_headers_are_codec_errors(
         decode(_rewrite(LATTICE_GOOD, **changes))
 
 
-def test_bad_inter_channel_factor_is_a_codec_error() -> None:
+@pytest.mark.parametrize(
+    ("head", "message"),
+    [
+        ([2 * 256 + 5, 256, 0, 0, 0], "inter-channel factors"),
+        ([256, 256, 0, 3, 0], "unknown prediction kernels"),
+    ],
+)
+def test_bad_colour_stream_head_is_a_codec_error(head: list[int], message: str) -> None:
     from lcmtypes.codec import entropy
-    from lcmtypes.codec.colour_grid import ALPHA_MAX
-
-    enc = entropy.RangeEncoder()
-    entropy.encode_raw(enc, np.array([2 * ALPHA_MAX + 5, 0]))
-    dec = entropy.RangeDecoder(enc.get_compressed())
-    from lcmtypes.codec.colour_grid import decode_colour
+    from lcmtypes.codec.colour_grid import ALPHA_MAX, decode_colour
     from lcmtypes.codec.organized import passes
 
-    with pytest.raises(CodecError, match="inter-channel factors"):
+    assert ALPHA_MAX == 256
+    enc = entropy.RangeEncoder()
+    entropy.encode_raw(enc, np.array(head))
+    dec = entropy.RangeDecoder(enc.get_compressed())
+    with pytest.raises(CodecError, match=message):
         decode_colour(dec, (4, 4), passes(np.ones((4, 4), bool)), 8)
+
+
+def test_colour_kernels_follow_the_data() -> None:
+    """Noisy planes pick the smoothing kernel, noise-free ones a sharper one; each kernel
+    round-trips (the choice is in the stream)."""
+    from lcmtypes.codec import colour_grid
+    from lcmtypes.codec.organized import passes
+
+    rng = np.random.default_rng(3)
+    h, w = 64, 64
+    yy, xx = np.mgrid[0:h, 0:w]
+    smooth = 120 + 60 * np.sin(xx / 3.0 + yy / 5.0)  # sharp-ish noise-free texture
+    noisy = np.clip(128 + rng.normal(0, 6, (h, w)), 0, 255)
+    rgb = np.stack([smooth, noisy, smooth], axis=-1).astype(np.uint8)
+    geo = passes(np.ones((h, w), bool))
+    kernels = colour_grid._choose_kernels(colour_grid.colour_planes(rgb, 8), geo, 256)
+    assert kernels[2] == 1  # G (pure noise here) is predicted by the smoothing mean
+    depth = np.full((h, w), 1.0)
+    k = SimpleNamespace(fx=60.0, fy=60.0, cx=32.0, cy=32.0)
+    _, cols = decode(encode_organized(depth, rgb, intrinsics=k))
+    assert cols is not None
+    np.testing.assert_array_equal(cols, rgb.reshape(-1, 3))
 
 
 @pytest.mark.parametrize("bits", [1, 4, 8])
