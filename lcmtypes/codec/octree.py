@@ -152,7 +152,8 @@ def _expand(occ: U8) -> LevelInfo:
             only_child=np.ones(n, dtype=np.bool_),
         )
     bits = np.unpackbits(occ[:, None], axis=1, bitorder="little")  # (n, 8): child j occupied
-    parent, child = np.nonzero(bits)  # row-major: parents ascending, children ascending
+    flat = np.flatnonzero(bits.view(np.bool_).ravel())  # parents ascending, then children
+    parent, child = flat >> 3, flat & 7
     return LevelInfo(parent=parent, child=child, only_child=(pop == 1)[parent])
 
 
