@@ -11,18 +11,17 @@ import argparse
 import asyncio
 import contextlib
 import logging
-import multiprocessing
 import signal
 import sys
 from collections.abc import AsyncIterator
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Any
 
 from aiohttp import web
 
 from edge_server.cloud.service import open_phase_process
-from edge_server.daemon import worker
 from edge_server.daemon.config import EdgeConfig, load
+from edge_server.daemon.pool import SwappablePool
 from edge_server.daemon.service import EdgeService
 from edge_server.daemon.systemd import notify
 from edge_server.errors import ConfigError, EdgeError
@@ -58,15 +57,10 @@ def make_app(cfg: EdgeConfig) -> web.Application:
         state["map"].close()  # type: ignore[attr-defined]
 
     async def pool_ctx(app: web.Application) -> AsyncIterator[None]:
-        pool = ProcessPoolExecutor(
-            max_workers=cfg.work.n_workers(),
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=worker.init,
-            initargs=(cfg.work.model_dir, cfg.work.detector_dir, cfg.work.worker_nice),
-        )
+        pool = SwappablePool(cfg.work)
         state["pool"] = pool
         yield
-        pool.shutdown(wait=True, cancel_futures=True)
+        await pool.aclose()
 
     async def cloud_ctx(app: web.Application) -> AsyncIterator[None]:
         # public-cloud requests run in a child process of their own (its own event loop and
@@ -84,11 +78,14 @@ def make_app(cfg: EdgeConfig) -> web.Application:
         from edge_server.recognition import Recognizer
 
         recognizer = Recognizer.from_model_dir(Path(cfg.work.model_dir))
-        kb = KnowledgeBase.open(
-            cfg.learn.db_path or cfg.map.db_path, cfg.learn.knowledge(), recognizer=recognizer
-        )
+        db = cfg.learn.db_path or cfg.map.db_path
+        kb = KnowledgeBase.open(db, cfg.learn.knowledge(), recognizer=recognizer)
         state["kb"] = kb
+        rt = await _start_retrainer(cfg, kb, state["pool"]) if cfg.learn.retrain else None  # type: ignore[arg-type]
+        state["retrainer"] = rt
         yield
+        if rt is not None:
+            await asyncio.get_running_loop().run_in_executor(None, rt.stop)
         kb.close()
 
     async def lcm_ctx(app: web.Application) -> AsyncIterator[None]:
@@ -134,12 +131,54 @@ def make_app(cfg: EdgeConfig) -> web.Application:
         def __getattr__(self, name: str) -> object:
             return getattr(state["kb"], name)
 
+    class _LazyRetrainer:
+        def __getattr__(self, name: str) -> object:
+            rt = state.get("retrainer")
+            if rt is None:
+                raise EdgeError("the retrainer is not running")
+            return getattr(rt, name)
+
     add_routes(app, _LazyMap(), registry, cfg.http.token(), status)  # type: ignore[arg-type]
     if cfg.learn.enabled:
         from edge_server.knowledge.http import add_knowledge_routes
 
-        add_knowledge_routes(app, _LazyKnowledge(), cfg.http.token())  # type: ignore[arg-type]
+        add_knowledge_routes(
+            app,
+            _LazyKnowledge(),  # type: ignore[arg-type]
+            cfg.http.token(),
+            _LazyRetrainer() if cfg.learn.retrain else None,
+        )
     return app
+
+
+async def _start_retrainer(cfg: EdgeConfig, kb: Any, pool: SwappablePool) -> Any:
+    """The knowledge loop's background retrainer; its swaps and rollbacks re-point the worker
+    pool (a model swapped in by an earlier run is loaded now, before any view arrives)."""
+    from edge_server.knowledge.retrain import Retrainer, held_out_from_dataset
+
+    def data(path: str, sets: bool) -> Any:
+        return held_out_from_dataset(Path(path), sets=sets) if path else None
+
+    loop = asyncio.get_running_loop()
+    store = cfg.learn.db_path or cfg.map.db_path
+    held_out, base_train = await loop.run_in_executor(
+        None, lambda: (data(cfg.learn.held_out, False), data(cfg.learn.base_train, True))
+    )
+    rt = await loop.run_in_executor(
+        None,
+        lambda: Retrainer(
+            kb,
+            Path(cfg.work.model_dir),
+            cfg.learn.models_root(store),
+            cfg.learn.retrain_config(),
+            held_out=held_out,
+            base_train=base_train,
+        ),
+    )
+    if Path(rt.current_dir) != Path(cfg.work.model_dir):
+        await pool.swap(rt.current_dir)
+    rt.subscribe(lambda model_dir: pool.swap_soon(loop, model_dir))
+    return rt.start()
 
 
 async def serve(cfg: EdgeConfig, stop: asyncio.Event) -> None:

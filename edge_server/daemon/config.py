@@ -4,7 +4,7 @@
     [http]   host, port, token_env, token_file, port_file
     [work]   model_dir, workers, queue_size, max_open_requests, view_timeout_s, heartbeat_s
     [map]    db_path, merge_radius_m, shared_frame, use_external_pose
-    [learn]  enabled, db_path (the knowledge loop)
+    [learn]  enabled, db_path, guards, lookup, retrain (the knowledge loop)
     [cloud]  the cloud phase transition (edge_server/cloud/config.py)
 
 Every bad value raises ConfigError naming the field; `robocloud-edge` exits 2 on it.
@@ -27,6 +27,7 @@ from edge_server.errors import CloudConfigError, ConfigError, EdgeError
 
 if TYPE_CHECKING:
     from edge_server.knowledge.learner import KnowledgeConfig
+    from edge_server.knowledge.retrain import RetrainConfig
 
 
 def _check(ok: bool, name: str, why: str) -> None:
@@ -131,7 +132,14 @@ class LearnConfig:
     distinct services. Lookup (knowledge.learner.KnowledgeConfig): min_view_share — share of
     an object's views in (0, 1] that must vote the learned label; min_psi — a view votes with
     S above this, in [0, 1); audit_every — every n-th learned answer is re-asked in the
-    background (0 = never). Out-of-range values are refused at start-up (ConfigError)."""
+    background (0 = never). Retraining (knowledge.retrain): retrain — fit the SVM voter with
+    the learned labels in the background and swap it in when it is not worse on the known
+    classes' held-out views; models_dir — where retrained models live ("" = next to the store,
+    `<db>.models`); retrain_every_s — schedule; retrain_min_new — size trigger (accepted
+    exemplars since the last fit); retrain_tolerance — allowed drop of held-out accuracy;
+    base_train / held_out — the training data set's train.npz / eval.npz ("" = the base
+    model's matcher views / its voter_check.npz). Out-of-range values are refused at start-up
+    (ConfigError)."""
 
     enabled: bool = True
     db_path: str = ""
@@ -141,9 +149,36 @@ class LearnConfig:
     min_view_share: float = 0.5
     min_psi: float = 0.1
     audit_every: int = 0
+    retrain: bool = True
+    models_dir: str = ""
+    retrain_every_s: float = 3600.0
+    retrain_min_new: int = 3
+    retrain_tolerance: float = 0.0
+    base_train: str = ""
+    held_out: str = ""
 
     def __post_init__(self) -> None:
         self.knowledge()  # validates (GuardConfig / KnowledgeConfig raise ConfigError/…)
+        self.retrain_config()
+
+    def retrain_config(self) -> RetrainConfig:
+        """The `RetrainConfig` these settings describe."""
+        from edge_server.knowledge.retrain import RetrainConfig
+
+        try:
+            rc: RetrainConfig = RetrainConfig(
+                every_s=self.retrain_every_s,
+                min_new_exemplars=self.retrain_min_new,
+                check_every_s=min(10.0, self.retrain_every_s),
+                tolerance=self.retrain_tolerance,
+            )
+        except EdgeError as exc:
+            raise ConfigError(f"learn: {exc}") from exc
+        return rc
+
+    def models_root(self, store_path: str) -> Path:
+        """Directory of the retrained models for a store at `store_path`."""
+        return Path(self.models_dir) if self.models_dir else Path(f"{store_path}.models")
 
     def knowledge(self) -> KnowledgeConfig:
         """The `KnowledgeConfig` these settings describe."""

@@ -390,9 +390,12 @@ class EdgeService:
                 await self._teach(resolved, clouds, robot, request_id)
             stages["gate"] = resolved.latencies.queue_ms
             stages["public"] = resolved.latencies.public_ms
+            source: str = resolved.source
+            if source == "mission" and self.kb is not None and self.kb.is_learned(fused.label):
+                source = "learned"  # a retrained voter's learned label: not built-in knowledge
             res.label, res.source = (
                 resolved.label,
-                SOURCES.get(resolved.source, rc.result_t.SOURCE_LEARNED),
+                SOURCES.get(source, rc.result_t.SOURCE_LEARNED),
             )
             res.confidence = float(resolved.confidence or 0.0)
             res.mission_label, res.mission_confidence = fused.label, float(psi)

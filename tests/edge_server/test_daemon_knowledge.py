@@ -74,3 +74,101 @@ def test_public_answers_are_learned_then_answered_locally(tmp_path: Path, hub_ur
         assert "frisbee" in json.dumps(knowledge).lower()
 
     asyncio.run(scenario())
+
+
+async def _post(port: int, path: str, body: object, token: str) -> tuple[int, str]:
+    import aiohttp
+
+    async with (
+        aiohttp.ClientSession() as s,
+        s.post(
+            f"http://127.0.0.1:{port}{path}",
+            json=body,
+            headers={"Authorization": f"Bearer {token}"},
+        ) as r,
+    ):
+        return r.status, await r.text()
+
+
+def test_retrained_voter_is_swapped_into_the_workers_and_rolled_back(
+    tmp_path: Path, hub_url: str
+) -> None:
+    """learn.retrain: once a label is accepted the voter is refitted in the background, checked
+    and swapped into the worker pool (the next torus is named by the workers' own voter, source
+    `learned`); POST /knowledge/rollback puts the base model back."""
+    from edge_server.daemon.config import HttpConfig, LearnConfig
+
+    model = build_model(tmp_path / "model")
+    token_file = tmp_path / "token"
+    token_file.write_text("s3cret\n")
+
+    async def scenario() -> tuple[list[str], dict[str, object], str, list[str]]:
+        sim_cfg = SimConfig(port=0, latency=LatencyModel(fixed_s=0.05))
+        async with serve_sim(sim_cfg, AlwaysFrisbee()) as (_app, sim_url):
+            cfg = edge_config(tmp_path, model, hub_url, sim_url, view_timeout_s=5.0)
+            cfg = replace(
+                cfg,
+                cloud=replace(cfg.cloud, service=ServiceConfig(kind="google", base_url=sim_url)),
+                http=replace(cfg.http, token_file=str(token_file)),
+                learn=LearnConfig(
+                    retrain_every_s=0.3,
+                    retrain_min_new=1,
+                    retrain_tolerance=1.0,
+                    models_dir=str(tmp_path / "models"),
+                ),
+            )
+            assert isinstance(cfg.http, HttpConfig)
+            async with running(cfg) as port:
+                robot = Robot(hub_url, "rt")
+                robot.bridge.start()
+                await asyncio.sleep(0.3)
+
+                async def torus(n: int) -> None:
+                    views = primitive_views("torus", 4, n_points=700, seed=300 + n)
+                    for i, pts in enumerate(views):
+                        robot.bus.publish(channels.RC_VIEW, view_msg("rt", f"t{n}", i, 4, pts))
+                    await robot.wait(lambda: len(robot.results) == n + 1)
+
+                n = 0
+                models: dict[str, object] = {}
+                for n in range(30):  # until the label is learned and a model is swapped in
+                    await torus(n)
+                    knowledge = json.loads(await get_text(port, "/knowledge"))
+                    models = knowledge["models"]
+                    if models["active"] != models["base"]:
+                        break
+                    await asyncio.sleep(0.5)
+                swapped_at = n + 1
+                for k in range(2):
+                    await torus(swapped_at + k)
+                status, text = await _post(port, "/knowledge/rollback", {"to": None}, "s3cret")
+                after = json.loads(await get_text(port, "/knowledge"))["models"]
+                robot.bridge.stop()
+        mission_labels = [r.mission_label for r in robot.results[swapped_at:]]
+        assert status == 200, text
+        return (
+            mission_labels,
+            models,
+            after["active"],
+            [_src(r.source) for r in robot.results[swapped_at:]],
+        )
+
+    mission_labels, models, active_after, sources = asyncio.run(scenario())
+    assert models["active"] != models["base"], f"no model swapped in: {models}"
+    history = models["history"]
+    assert isinstance(history, list) and history[-1]["report"]["swapped"] is True
+    assert "frisbee" in history[-1]["report"]["classes"]
+    # the workers now run the retrained voter: it names the torus itself, and the result says
+    # the label is learned knowledge
+    assert mission_labels == ["frisbee", "frisbee"], mission_labels
+    assert sources == ["learned", "learned"], sources
+    assert active_after == models["base"]
+
+
+def _src(code: int) -> str:
+    return {
+        rc.result_t.SOURCE_MISSION: "mission",
+        rc.result_t.SOURCE_PUBLIC: "public",
+        rc.result_t.SOURCE_LEARNED: "learned",
+        rc.result_t.SOURCE_UNKNOWN: "unknown",
+    }[code]
