@@ -258,28 +258,30 @@ def decode_colour(
         raise CodecError(f"corrupt colour stream: unknown prediction kernels {head[2:].tolist()}")
     alphas = [int(a) for a in raw]
     kernels = [int(k) for k in head[2:]]
-    guide_plane = np.zeros((0, 0), np.int16)
     out: list[npt.NDArray[np.int16]] = [np.zeros((0, 0), np.int16)] * 3
-    guides: dict[int, list[IntArr]] = {}
+    # the guide's residuals under every kernel a guided plane uses, from the guide's own pass
+    # (the other kernels' predictions share the guide kernel's intermediate sums)
+    need = tuple(dict.fromkeys(kernels))
+    guides: dict[int, list[IntArr]] = {kern: [] for kern in need}
     for k, i in enumerate(CODE_ORDER):
         kern = kernels[k]
-        if k and kern not in guides:  # the guide's residual under this plane's kernel
-            guides[kern] = [r for _, r in _residuals(guide_plane, geo, m, (kern,))[0]]
         flat = np.zeros((shape[0] + PAD_ROWS, shape[1] + 2), dtype=np.int16)
         models = colour_models(m)
-        decoded = []
         for j, p in enumerate(geo):
-            ctx, (pred,) = _spatial(p, flat, (kern,))
+            ctx, preds = _spatial(p, flat, need if k == 0 else (kern,))
             r = entropy.unzigzag(_decode_plane(dec, ctx, models))
             if k:
                 r = r + _from_guide(guides[kern][j], alphas[k - 1])
-            else:
-                decoded.append(_signed(r, m))
-            v = (pred + r) & (m - 1)
-            v[p.fallback] = np.cumsum(r[p.fallback]) & (m - 1)
+            v = (preds[0] + r) & (m - 1)
+            chain = np.cumsum(r[p.fallback]) & (m - 1)
+            v[p.fallback] = chain
+            if k == 0:
+                guides[kern].append(_signed(r, m))
+                for other, pred in zip(need[1:], preds[1:], strict=True):
+                    g = v - pred
+                    g[p.fallback] = r[p.fallback]
+                    guides[other].append(_signed(g, m))
             view = flat[p.rows, 1:-1]
             view[p.sel] = v
-        if not k:
-            guide_plane, guides[kern] = flat, decoded
         out[i] = flat[: shape[0], 1:-1]
     return out
