@@ -133,7 +133,7 @@ def encode(
     if voxel_filter:
         order, codes, counts = order[starts], voxels, np.ones_like(counts)
     unique = bool((counts == 1).all())
-    genc = entropy.RangeEncoder()
+    genc = entropy.StackEncoder()
     siblings = octree.encode_levels(genc, octree.build_levels(voxels, depth))
     if not unique:
         centres = origin + morton.decode(voxels) * resolution
@@ -142,7 +142,7 @@ def encode(
     geom = entropy.words_to_bytes(genc.get_compressed())
     colour = b""
     if cols is not None:
-        cenc = entropy.RangeEncoder()
+        cenc = entropy.StackEncoder()
         attributes.encode_colour(cenc, cols[order], codes, bits)
         colour = entropy.words_to_bytes(cenc.get_compressed())
     head = Header(
@@ -182,7 +182,7 @@ def decode(
     if head.grid is not None:
         return grid.decode_grid(head, body)
     split = 4 * head.geom_words
-    gdec = entropy.RangeDecoder(entropy.bytes_to_words(body[:split]))
+    gdec = entropy.StackDecoder(entropy.bytes_to_words(body[:split]))
     voxels, siblings = octree.decode_levels(gdec, head.depth, head.n_voxels)
     origin = np.asarray(head.origin, dtype=np.float64)
     points = origin + morton.decode(voxels) * head.resolution
@@ -197,7 +197,7 @@ def decode(
         return points, None
     if head.colour_words == 0:
         raise CodecError("colour stream missing")
-    cdec = entropy.RangeDecoder(entropy.bytes_to_words(body[split:]))
+    cdec = entropy.StackDecoder(entropy.bytes_to_words(body[split:]))
     try:
         colours = attributes.decode_colour(cdec, codes, head.colour_bits)
     except CodecError:

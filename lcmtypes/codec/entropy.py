@@ -25,6 +25,34 @@ import numpy.typing as npt
 from lcmtypes.errors import CodecError
 
 _Categorical = constriction.stream.model.Categorical
+_AnsCoder = constriction.stream.stack.AnsCoder
+
+
+class StackEncoder:
+    """An encoder with the range encoder's `encode(symbols, model, *params)` call that defers
+    the coding: `get_compressed` pushes the calls onto constriction's ANS stack in reverse, so
+    the decoder (an `AnsCoder` over the words) pops them in the original order. ANS decodes
+    ≈ 20–25 % faster than the range decoder (the encoder pays a little instead); the octree
+    mode uses it, the organized mode (whose decoding is cheaper than its encoding anyway) the
+    range coder."""
+
+    def __init__(self) -> None:
+        self._calls: list[tuple[npt.NDArray[np.int32], Any, tuple[Any, ...]]] = []
+
+    def encode(self, symbols: npt.NDArray[np.int32], model: Any, *params: Any) -> None:
+        """Record one call; `symbols` (int32) must not be modified afterwards."""
+        self._calls.append((symbols, model, params))
+
+    def get_compressed(self) -> npt.NDArray[np.uint32]:
+        coder = _AnsCoder()
+        for symbols, model, params in reversed(self._calls):
+            coder.encode_reverse(symbols, model, *params)
+        self._calls = []
+        out: npt.NDArray[np.uint32] = coder.get_compressed()
+        return out
+
+
+StackDecoder = _AnsCoder
 RangeEncoder = constriction.stream.queue.RangeEncoder
 RangeDecoder = constriction.stream.queue.RangeDecoder
 
