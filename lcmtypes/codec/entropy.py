@@ -1,14 +1,17 @@
-"""Adaptive context-grouped entropy coding over constriction's range coder.
+"""Adaptive context-grouped entropy coding over constriction's range coder (organized mode) or
+its ANS coder (octree mode, `StackEncoder` / `StackDecoder`: same calls, faster decoding).
 
 Every symbol comes with a context id that the decoder can compute *before* decoding it (from
 what it decoded earlier). Symbols are grouped by context (stable order inside a group) and each
-group is coded in chunks of growing size, 128, 256, 512, …: a chunk is one vectorised
+group is coded in chunks of growing size (4, 8, …, 128, then ×4): a chunk is one vectorised
 `RangeEncoder.encode` call with a categorical model built from the counts seen so far in that
 context — the carried prior (earlier levels / batches) plus this batch's earlier chunks. So the
 model adapts within a batch, and across batches through `AdaptiveModel.counts`, while each
 range-coder call still codes hundreds or thousands of symbols at C speed.
 
-The decoder mirrors the same chunking exactly; it only needs the context array.
+The decoder mirrors the same chunking exactly; it only needs the context array. Residual
+streams use a short main alphabet with an escape to a tail model (`encode_escaped`): the
+decoder searches a categorical model's CDF, so a 16-symbol alphabet decodes ~1.5× faster.
 """
 
 from __future__ import annotations
