@@ -136,6 +136,29 @@ def _median_ms(fn: Callable[[], Any], repeats: int) -> tuple[Any, float]:
     return out, 1e3 * statistics.median(times)
 
 
+def _paired_ms(
+    enc: Callable[[], bytes], dec: Callable[[bytes], Any], repeats: int
+) -> tuple[bytes, Any, dict[str, float]]:
+    """Encode and decode alternately `repeats` times (a burst of load on the shared machine then
+    hits both alike): (payload, decoded, medians {encode_ms, decode_ms, encode_cpu_ms,
+    decode_cpu_ms})."""
+    samples: dict[str, list[float]] = {k: [] for k in ("encode", "decode")}
+    cpu: dict[str, list[float]] = {k: [] for k in ("encode", "decode")}
+    data, out = b"", None
+    for _ in range(repeats):
+        for name in ("encode", "decode"):
+            t, c = time.perf_counter(), time.thread_time()
+            if name == "encode":
+                data = enc()
+            else:
+                out = dec(data)
+            samples[name].append(time.perf_counter() - t)
+            cpu[name].append(time.thread_time() - c)
+    med = {f"{k}_ms": 1e3 * statistics.median(v) for k, v in samples.items()}
+    med |= {f"{k}_cpu_ms": 1e3 * statistics.median(v) for k, v in cpu.items()}
+    return data, out, med
+
+
 def _row(cloud: Cloud, codec_name: str, variant: str, res_mm: float, **kw: float) -> dict[str, Any]:
     """One output row; encode/decode_cpu_ms are thread CPU time (less sensitive to a busy box)."""
     n = cloud.points.shape[0]
@@ -158,17 +181,14 @@ def _row(cloud: Cloud, codec_name: str, variant: str, res_mm: float, **kw: float
 
 def bench_robocloud(cloud: Cloud, budget: float, repeats: int) -> dict[str, Any]:
     res = 2 * budget / math.sqrt(3) * (1 - 1e-6)
-    data, enc_ms = _median_ms(
-        lambda: codec.encode(cloud.points, cloud.colors, resolution=res), repeats
+    data, (pts, cols), med = _paired_ms(
+        lambda: codec.encode(cloud.points, cloud.colors, resolution=res), codec.decode, repeats
     )
-    enc_cpu = CPU_MS[0]
-    (pts, cols), dec_ms = _median_ms(lambda: codec.decode(data), repeats)
     assert pts.shape == cloud.points.shape and cols is not None
     sizes = codec.stream_sizes(data)
     return _row(
         cloud, "robocloud", "octree", res * 1e3, geom_bytes=sizes["geometry"],
-        total_bytes=len(data), encode_ms=enc_ms, decode_ms=dec_ms, encode_cpu_ms=enc_cpu,
-        decode_cpu_ms=CPU_MS[0], err=_hausdorff(pts, cloud.points),
+        total_bytes=len(data), err=_hausdorff(pts, cloud.points), **med,
     )  # fmt: skip
 
 
@@ -179,9 +199,7 @@ def bench_organized(cloud: Cloud, budget: float, repeats: int, mode: str) -> dic
             max_error=budget, depth_coding=mode,  # type: ignore[arg-type]
         )  # fmt: skip
 
-    data, enc_ms = _median_ms(enc, repeats)
-    enc_cpu = CPU_MS[0]
-    (pts, cols), dec_ms = _median_ms(lambda: codec.decode(data), repeats)
+    data, (pts, cols), med = _paired_ms(enc, codec.decode, repeats)
     assert pts.shape == cloud.points.shape and cols is not None
     assert (cols == cloud.colors).all()
     per_point = float(np.linalg.norm(pts - cloud.points, axis=1).max())  # same raster order
@@ -192,8 +210,7 @@ def bench_organized(cloud: Cloud, budget: float, repeats: int, mode: str) -> dic
         mode = f"auto-{kept}"
     return _row(
         cloud, "robocloud", f"organized-{mode}", budget * 1e3, geom_bytes=sizes["geometry"],
-        total_bytes=len(data), encode_ms=enc_ms, decode_ms=dec_ms, encode_cpu_ms=enc_cpu,
-        decode_cpu_ms=CPU_MS[0], err=max(per_point, _hausdorff(pts, cloud.points)),
+        total_bytes=len(data), err=max(per_point, _hausdorff(pts, cloud.points)), **med,
     )  # fmt: skip
 
 
