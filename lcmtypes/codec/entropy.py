@@ -186,12 +186,12 @@ def encode_escaped(
     tail: AdaptiveModel,
 ) -> None:
     """Symbols 0..(model.alphabet − 1 + tail.alphabet − 1): the small ones under `model` (its
-    last symbol is the escape), the escaped ones' excess under `tail` (one context). A small
-    alphabet decodes faster (the range decoder searches the CDF) and learns faster."""
+    last symbol is the escape), the escaped ones' excess under `tail` (`_tail_contexts`). A
+    small alphabet decodes faster (the range decoder searches the CDF) and learns faster."""
     esc = model.alphabet - 1
     encode(enc, np.minimum(symbols, esc), contexts, model)
-    big = symbols[symbols >= esc] - esc
-    encode(enc, big, np.zeros(big.shape[0], np.int64), tail)
+    sel = symbols >= esc
+    encode(enc, symbols[sel] - esc, _tail_contexts(contexts, sel, model, tail), tail)
 
 
 def decode_escaped(
@@ -200,9 +200,23 @@ def decode_escaped(
     """Mirror of `encode_escaped`."""
     esc = model.alphabet - 1
     out = decode(dec, contexts, model).astype(np.int64)
-    where = np.flatnonzero(out == esc)
-    out[where] += decode(dec, np.zeros(where.shape[0], np.int64), tail)
+    sel = out == esc
+    out[sel] += decode(dec, _tail_contexts(contexts, sel, model, tail), tail)
     return out
+
+
+def _tail_contexts(
+    contexts: npt.NDArray[Any],
+    sel: npt.NDArray[np.bool_],
+    model: AdaptiveModel,
+    tail: AdaptiveModel,
+) -> npt.NDArray[Any]:
+    """The escaped symbols' contexts in the tail model: the main model's when the tail has as
+    many contexts (depth: an edge's jump size depends on the context too), else one."""
+    if tail.counts.shape[0] == model.counts.shape[0]:
+        out: npt.NDArray[Any] = contexts[sel]
+        return out
+    return np.zeros(int(sel.sum()), np.int64)
 
 
 @functools.lru_cache(maxsize=64)

@@ -44,9 +44,14 @@ DEPTH_SMALL = 16  # zigzag residuals 0..14 in the main model, 15 escapes to a ta
 
 def depth_model() -> tuple[entropy.AdaptiveModel, entropy.AdaptiveModel]:
     """(main, tail): a 16-symbol main alphabet decodes ~1.5× faster than 256 symbols, and the
-    rare larger residuals (depth edges) share one tail model (zigzag 15..254, 255 = raw)."""
+    rarer larger residuals (depth edges, noise) go to a tail model with the same contexts
+    (zigzag 15..254, 255 = raw)."""
     main = entropy.AdaptiveModel(N_DEPTH_CTX * N_ZBUCKETS, DEPTH_SMALL)
-    return main, entropy.AdaptiveModel(1, ESC + 2 - DEPTH_SMALL)
+    n_tail = ESC + 2 - DEPTH_SMALL
+    tail = entropy.AdaptiveModel(
+        N_DEPTH_CTX * N_ZBUCKETS, n_tail, smoother=entropy.geometric(n_tail), smooth_below=200.0
+    )
+    return main, tail
 
 
 PAD_ROWS = 8  # planes carry 8 zero rows below and a zero column each side (see `padded`)
