@@ -84,6 +84,7 @@ class AdaptiveModel:
         smoother: Callable[[npt.NDArray[np.float64], float], npt.NDArray[np.float64]] | None = None,
         smooth_below: float = 0.0,
         smooth_max_batch: int = 1 << 62,
+        smooth_once: bool = False,
     ) -> None:
         self.alphabet = alphabet
         self.carry_cap = carry_cap
@@ -92,9 +93,14 @@ class AdaptiveModel:
         self.smoother = smoother
         self.smooth_below = smooth_below
         self.smooth_max_batch = smooth_max_batch  # skip smoothing for contexts this busy
+        # smooth_once: evaluate the smoother once per context and batch, at its first chunk,
+        # and reuse it for the batch's later chunks (for costly smoothers: octree occupancy's
+        # factorised model is ~10 µs a call; ~20 % of a 10 k-point octree encode otherwise)
+        self.smooth_once = smooth_once
         base = np.full(alphabet, LAPLACE) if prior is None else prior.astype(np.float64) + LAPLACE
         self.counts = np.tile(base, (n_contexts, 1))
         self.totals = [float(base.sum())] * n_contexts  # running sums of `counts` rows
+        self._extra: npt.NDArray[np.float64] | None = None
 
     def _carry(self, ctx: int, counts: npt.NDArray[np.float64], total: float) -> None:
         if total > self.carry_cap:
@@ -113,8 +119,16 @@ class AdaptiveModel:
             and total < self.smooth_below
             and batch <= self.smooth_max_batch
         ):
-            return counts + self.smoother(counts, total)
+            if not self.smooth_once:
+                return counts + self.smoother(counts, total)
+            if self._extra is None:
+                self._extra = self.smoother(counts, total)
+            return counts + self._extra
         return counts
+
+    def start_context(self) -> None:
+        """A new (context, batch) begins: a `smooth_once` smoother is evaluated afresh."""
+        self._extra = None
 
 
 @functools.lru_cache(maxsize=64)  # pure: the same tables for every model of a kind
@@ -294,6 +308,7 @@ def encode(
         c = int(ctx)
         counts = model.counts[c].copy()
         total = model.totals[c]
+        model.start_context()
         for a, b in _chunks_from(n, total):
             part = seg[a:b]
             probs = model.probabilities(counts, total, n)
@@ -318,6 +333,7 @@ def decode(dec: Any, contexts: npt.NDArray[Any], model: AdaptiveModel) -> npt.ND
             c = int(ctx)
             counts = model.counts[c].copy()
             total = model.totals[c]
+            model.start_context()
             for a, b in _chunks_from(n, total):
                 probs = model.probabilities(counts, total, n)
                 part = np.asarray(dec.decode(_Categorical(probs, perfect=False), b - a))

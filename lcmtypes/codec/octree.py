@@ -83,7 +83,12 @@ def _factorised(counts: npt.NDArray[np.float64], total: float) -> npt.NDArray[np
 
 def occupancy_model() -> entropy.AdaptiveModel:
     return entropy.AdaptiveModel(
-        N_CONTEXTS, 255, smoother=_factorised, smooth_below=FACTOR_BELOW, smooth_max_batch=4096
+        N_CONTEXTS,
+        255,
+        smoother=_factorised,
+        smooth_below=FACTOR_BELOW,
+        smooth_max_batch=4096,
+        smooth_once=True,  # ~20 % faster on 10 k-point clouds for ~1 % more octree bits
     )
 
 
