@@ -61,12 +61,17 @@ def test_object_mask_and_colour_bits() -> None:
     h=st.integers(min_value=1, max_value=40),
     w=st.integers(min_value=1, max_value=40),
     fill=st.floats(min_value=0.0, max_value=1.0),
-    coding=st.sampled_from(["inverse", "linear"]),
+    coding=st.sampled_from(["inverse", "linear", "lattice", "auto"]),
+    on_lattice=st.booleans(),
 )
-def test_random_depth_images(seed: int, h: int, w: int, fill: float, coding: str) -> None:
+def test_random_depth_images(
+    seed: int, h: int, w: int, fill: float, coding: str, on_lattice: bool
+) -> None:
     rng = np.random.default_rng(seed)
     depth = rng.uniform(0.3, 6.0, size=(h, w)) * (rng.random((h, w)) < fill)
     depth[rng.random((h, w)) < 0.1] = 0.0
+    if on_lattice:  # random depths as a disparity sensor reports them
+        depth = _on_lattice(depth, subpixel=int(rng.integers(1, 17))).astype(np.float64)
     colour = rng.integers(0, 256, size=(h, w, 3), dtype=np.uint8)
     k = SimpleNamespace(fx=50.0, fy=55.0, cx=w / 2, cy=h / 2)
     data = encode_organized(depth, colour, intrinsics=k, max_error=2e-3, depth_coding=coding)  # type: ignore[arg-type]
