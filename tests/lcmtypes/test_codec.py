@@ -18,7 +18,8 @@ PROP = settings(max_examples=40, deadline=None)
 
 def _expected(points: npt.NDArray[np.float64], res: float) -> npt.NDArray[np.float64]:
     origin = points.min(axis=0)
-    return origin + np.rint((points - origin) / res) * res
+    out: npt.NDArray[np.float64] = origin + np.rint((points - origin) / res) * res
+    return out
 
 
 def _sorted_rows(a: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
