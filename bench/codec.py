@@ -85,7 +85,8 @@ def sim_inputs() -> tuple[list[Cloud], str]:
         m = ids == i
         name = f"demo-{sf.labels.get(i, i)}"
         out.append(Cloud(name, pts[m], cols[m], f.depth, f.color, sf.instance_ids == i, k))
-    for name, dist in (("mug", 0.6), ("bunny", 0.6), ("teddy", 0.8), ("ball", 0.8)):
+    # the mug at 0.56 m is the "10 k-point object cloud" (10 047 points)
+    for name, dist in (("mug", 0.56), ("bunny", 0.6), ("teddy", 0.8), ("ball", 0.8)):
         mesh = get_class(name).make(0)
         b = mesh.bounds
         c = (b[0] + b[1]) / 2
