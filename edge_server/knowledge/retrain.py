@@ -22,13 +22,16 @@ with anything new), checked every `check_every_s` by a daemon thread.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
+import multiprocessing
 import os
 import shutil
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -114,6 +117,7 @@ class Retrainer:
             raise KnowledgeError(f"{base_dir}: retraining needs the base model's view matcher")
         self.held_out = held_out or held_out_from_check(self.base_dir, self.base.classes)
         self.base_train = base_train  # (ESF sets (N, G, 640), names); None: the matcher's views
+        self._base_stats: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.root.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
         self._listeners: list[Callable[[Path], None]] = []
@@ -155,20 +159,28 @@ class Retrainer:
         }  # fmt: skip
 
     # ---- fit ----------------------------------------------------------------------------------
+    def _base_view_stats(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(centroids, stds, labels) of the base training views, computed once (vectorised:
+        `set_stats` per set over (N, G, 640) in one reduction)."""
+        if self._base_stats is None:
+            assert self.base.matcher is not None
+            if self.base_train is not None:
+                sets, names = self.base_train
+                s = np.asarray(sets, dtype=np.float64)
+                cent = s.mean(axis=1).astype(np.float32)
+                std = s.std(axis=1).astype(np.float32)
+                labels = np.array([self.base.classes.index(n) for n in names])
+            else:
+                table = self.base.matcher._table  # (V, 2F): set centroid ‖ set std per view
+                f = table.shape[1] // 2
+                cent, std, labels = table[:, :f], table[:, f:], self.base.matcher.labels
+            self._base_stats = (cent, std, labels)
+        return self._base_stats
+
     def _training_set(
         self,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[str, ...]]:
-        assert self.base.matcher is not None
-        if self.base_train is not None:
-            sets, names = self.base_train
-            stats = [set_stats(x) for x in sets]
-            cent_all = np.stack([c for c, _ in stats])
-            std_all = np.stack([d for _, d in stats])
-            labels = np.array([self.base.classes.index(n) for n in names])
-        else:
-            table = self.base.matcher._table  # (V, 2F): set centroid ‖ set std per base view
-            f = table.shape[1] // 2
-            cent_all, std_all, labels = table[:, :f], table[:, f:], self.base.matcher.labels
+        cent_all, std_all, labels = self._base_view_stats()
         keep = np.arange(labels.shape[0])
         if self.cfg.base_per_class is not None:
             rng = np.random.default_rng(self.cfg.seed)
@@ -197,9 +209,8 @@ class Retrainer:
         return esf.astype(np.float32), std.astype(np.float32), cent, y.astype(np.int64), classes
 
     def retrain_now(self) -> dict[str, Any]:
-        """Fit, check and (if not worse on the known classes) swap; returns the report."""
-        from edge_server.training.export import fit_voter, write_model_dir
-
+        """Fit, check and (if not worse on the known classes) swap; returns the report. The fit,
+        export and candidate check run in a child process (`_in_child`)."""
         with self._lock:
             t0 = time.perf_counter()
             n_ex = len(self.kb.accepted())
@@ -209,10 +220,6 @@ class Retrainer:
             card = self.base.card.raw.get("voter", {})
             c = self.cfg.c if self.cfg.c is not None else float(card.get("C", 10.0))
             gamma = self.cfg.gamma if self.cfg.gamma is not None else card.get("gamma", "scale")
-            svc = fit_voter(esf, y, c, gamma)
-            matcher = ViewMatcher(
-                cent, std, y, classes, self.base.matcher.r if self.base.matcher else 0
-            )
             number = len(self.kb.store.models()) + 1
             tmp = self.root / f".tmp-m{number:04d}"
             shutil.rmtree(tmp, ignore_errors=True)
@@ -225,12 +232,12 @@ class Retrainer:
                     "learned": learned,
                 }
             }
-            write_model_dir(
-                tmp, svc, matcher, classes, self.base.other_class, self.base.card.esf_seed,
-                (voter_features(esf[:: max(1, len(y) // 64)]), y[:: max(1, len(y) // 64)]), info,
+            job = _FitJob(
+                esf, std, cent, y, classes, self.base.other_class, self.base.card.esf_seed,
+                self.base.matcher.r if self.base.matcher else 0.0, c, gamma, str(tmp), info,
+                ho_esf, ho_names,
             )  # fmt: skip
-            candidate = Recognizer.from_model_dir(tmp)
-            acc_new = known_accuracy(candidate.voter, classes, ho_esf, ho_names)
+            acc_new = _in_child(job, self.root / f".job-m{number:04d}")
             acc_cur = known_accuracy(self.current.voter, self.current.classes, ho_esf, ho_names)
             swap = bool(acc_new >= acc_cur - self.cfg.tolerance)
             report: dict[str, Any] = {
@@ -359,3 +366,87 @@ def _fsync_tree(path: Path) -> None:
         with open(p, "rb") as fh:
             os.fsync(fh.fileno())
     _fsync_dir(path)
+
+
+_ARRAYS = ("esf", "std", "cent", "y", "ho_esf")
+
+
+@dataclass(frozen=True)
+class _FitJob:
+    """Everything the child process needs to fit, export and check one candidate. The large
+    arrays travel as .npy files in `job_dir` (`save`/`load`), not through the pipe: pickling
+    ~70 MB into it held the parent's GIL for ~80 ms."""
+
+    esf: np.ndarray
+    std: np.ndarray
+    cent: np.ndarray
+    y: np.ndarray
+    classes: tuple[str, ...]
+    other_class: str
+    esf_seed: int
+    matcher_r: float
+    c: float
+    gamma: str | float
+    out_dir: str
+    info: dict[str, Any]
+    ho_esf: np.ndarray
+    ho_names: list[str]
+
+    def save(self, job_dir: Path) -> _FitJob:
+        """Write the arrays to `job_dir`; returns this job with empty arrays (cheap to send)."""
+        job_dir.mkdir(parents=True, exist_ok=True)
+        for name in _ARRAYS:
+            np.save(job_dir / f"{name}.npy", getattr(self, name))
+        empty = np.zeros(0)
+        info = {**self.info, "_job_dir": str(job_dir)}
+        return replace(self, esf=empty, std=empty, cent=empty, y=empty, ho_esf=empty, info=info)
+
+    def load(self) -> _FitJob:
+        job_dir = Path(self.info["_job_dir"])
+        a = {n: np.load(job_dir / f"{n}.npy") for n in _ARRAYS}
+        info = {k: v for k, v in self.info.items() if k != "_job_dir"}
+        return replace(
+            self, esf=a["esf"], std=a["std"], cent=a["cent"], y=a["y"], ho_esf=a["ho_esf"],
+            info=info,
+        )  # fmt: skip
+
+
+def _fit_export_check(job: _FitJob) -> float:
+    """(child) Fit the SVC, export voter + matcher + card to `job.out_dir`, load it back and
+    return its known-class accuracy on the held-out views."""
+    from edge_server.training.export import fit_voter, write_model_dir
+
+    job = job.load()
+    svc = fit_voter(job.esf, job.y, job.c, job.gamma)
+    matcher = ViewMatcher(job.cent, job.std, job.y, job.classes, job.matcher_r)
+    step = max(1, len(job.y) // 64)
+    write_model_dir(
+        Path(job.out_dir), svc, matcher, job.classes, job.other_class, job.esf_seed,
+        (voter_features(job.esf[::step]), job.y[::step]), job.info,
+    )  # fmt: skip
+    candidate = Recognizer.from_model_dir(Path(job.out_dir))
+    return known_accuracy(candidate.voter, job.classes, job.ho_esf, job.ho_names)
+
+
+def _lower_priority() -> None:
+    """(child) Yield the CPU to the edge daemon's event loop (it answers deadlines)."""
+    with contextlib.suppress(OSError):
+        os.nice(10)
+
+
+def _in_child(job: _FitJob, job_dir: Path) -> float:
+    """Run `_fit_export_check` in a fresh spawned process at lower priority: the fit and the
+    ONNX export hold the GIL for long stretches (measured: a retrain in a thread stalled the
+    daemon's event loop by up to 0.86 s; docs/knowledge.md)."""
+    small = job.save(job_dir)
+    try:
+        return _run_child(small)
+    finally:
+        shutil.rmtree(job_dir, ignore_errors=True)
+
+
+def _run_child(job: _FitJob) -> float:
+    with ProcessPoolExecutor(
+        1, mp_context=multiprocessing.get_context("spawn"), initializer=_lower_priority
+    ) as pool:
+        return float(pool.submit(_fit_export_check, job).result())
