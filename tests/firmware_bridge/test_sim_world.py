@@ -32,8 +32,9 @@ def _footprint_radius(extents: list[float]) -> float:
     return math.hypot(extents[0], extents[1]) / 2
 
 
-def test_demo_world_layout() -> None:
-    w = load_world("demo")
+@pytest.mark.parametrize("name", ["demo", "learning"])
+def test_demo_world_layout(name: str) -> None:
+    w = load_world(name)
     truth = w.truth()
     assert len(truth) >= 6
     assert sum(t["kind"] == "unfamiliar" for t in truth) >= 2
