@@ -58,7 +58,7 @@ async def simulator(*extra: str) -> AsyncIterator[str]:
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         env=env,
-        preexec_fn=_normal_priority,  # the stand-in for the Internet: not the edge's priority
+        preexec_fn=_priority(0),  # the stand-in for the Internet: not the edge's priority
     )
     assert proc.stdout is not None
     try:
@@ -70,10 +70,6 @@ async def simulator(*extra: str) -> AsyncIterator[str]:
     finally:
         proc.terminate()
         await proc.wait()
-
-
-def _normal_priority() -> None:
-    os.setpriority(os.PRIO_PROCESS, 0, 0)
 
 
 def _priority(nice: int) -> Callable[[], None]:

@@ -391,7 +391,12 @@ class EdgeService:
             stages["gate"] = resolved.latencies.queue_ms
             stages["public"] = resolved.latencies.public_ms
             source: str = resolved.source
-            if source == "mission" and self.kb is not None and self.kb.is_learned(fused.label):
+            if (
+                source == "mission"
+                and self.kb is not None
+                and fused.label not in self.kb.known  # known classes are never learned
+                and self.kb.is_learned(fused.label)
+            ):
                 source = "learned"  # a retrained voter's learned label: not built-in knowledge
             res.label, res.source = (
                 resolved.label,

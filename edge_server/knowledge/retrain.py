@@ -126,7 +126,11 @@ class Retrainer:
         self._last_fit = time.monotonic()
         self._fitted_n = self._active_report().get("n_exemplars", 0)
         self.current_dir = self._active_path()
-        self.current = Recognizer.from_model_dir(self.current_dir)
+        self.current = (
+            self.base
+            if self.current_dir == self.base_dir
+            else Recognizer.from_model_dir(self.current_dir)
+        )
         link = self.root / "current"
         if self.current_dir != self.base_dir and (
             not link.is_symlink() or link.resolve() != self.current_dir.resolve()
