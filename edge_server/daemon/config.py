@@ -146,8 +146,8 @@ class LearnConfig:
     min_score: float = 0.6
     min_agree: float = 2.0
     min_services: int = 1
-    min_view_share: float = 0.5
-    min_psi: float = 0.1
+    min_view_share: float = 0.75
+    min_psi: float = 0.0
     audit_every: int = 0
     retrain: bool = True
     models_dir: str = ""

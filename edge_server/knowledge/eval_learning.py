@@ -68,6 +68,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="held-out views of the known classes for the retrain check",
     )
     p.add_argument("--no-retrain", action="store_true", help="skip the voter retraining step")
+    p.add_argument("--min-view-share", type=float, default=None,
+                   help="lookup threshold (default: KnowledgeConfig's, 0.75)")  # fmt: skip
+    p.add_argument("--min-psi", type=float, default=None,
+                   help="lookup threshold (default: KnowledgeConfig's, 0.0)")  # fmt: skip
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--json", action="store_true")
     p.add_argument("--docs", type=Path, default=None, help="write knowledge_eval.json + PNG here")
@@ -162,6 +166,13 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         "plain_on": (m_plain, True, 0.0, guards, "uniform", 0),
         "plain_off": (m_plain, False, 0.0, guards, "uniform", 0),
     }
+    from edge_server.knowledge.learner import KnowledgeConfig
+
+    d = KnowledgeConfig()
+    lookup = (
+        d.min_view_share if args.min_view_share is None else float(args.min_view_share),
+        d.min_psi if args.min_psi is None else float(args.min_psi),
+    )
     steps: dict[str, list[list[Step]]] = {k: [] for k in variants}
     states: dict[str, list[dict[str, Any]]] = {k: [] for k in variants}
     for r in range(args.runs):
@@ -169,7 +180,9 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         seq = [encs[int(i)] for i in order]
         for name, (mm, loop, poison, g, mode, audit) in variants.items():
             rt = args.held_out if (name == "on" and r == 0 and not args.no_retrain) else None
-            st_k, state = run_sequence(mm, seq, loop, poison, r, args.service, g, mode, rt, audit)
+            st_k, state = run_sequence(
+                mm, seq, loop, poison, r, args.service, g, mode, rt, audit, lookup
+            )
             steps[name].append(st_k)
             states[name].append(state)
     on, off, pois = steps["on"], steps["off"], steps["poisoned"]
@@ -265,6 +278,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         "split": args.split,
         "runs": args.runs,
         "guards": guards.__dict__,
+        "lookup": {"min_view_share": lookup[0], "min_psi": lookup[1]},
         "model_dir": str(args.model_dir),
         "seconds": round(time.perf_counter() - t_start, 1),
     }

@@ -103,14 +103,22 @@ class Mission:
 def run_sequence(
     m: Mission, seq: list[Encounter], loop: bool, poison: float, seed: int, service: str,
     guards: GuardConfig, mode: str = "uniform", retrain: Path | None = None, audit_every: int = 0,
+    lookup: tuple[float, float] | None = None,
 ) -> tuple[list[Step], dict[str, Any]]:  # fmt: skip
-    """One encounter sequence through the decision path; returns steps and the store's state."""
+    """One encounter sequence through the decision path; returns steps and the store's state.
+    lookup: (min_view_share, min_psi) for the KnowledgeConfig (None: its defaults)."""
     rng = np.random.default_rng(seed)
     steps: list[Step] = []
     with tempfile.TemporaryDirectory() as tmp:
         kb = KnowledgeBase.open(
             Path(tmp) / "kb.sqlite",
-            KnowledgeConfig(guards=guards, synchronous="NORMAL", audit_every=audit_every),
+            KnowledgeConfig(
+                guards=guards,
+                synchronous="NORMAL",
+                audit_every=audit_every,
+                min_view_share=lookup[0] if lookup else KnowledgeConfig.min_view_share,
+                min_psi=lookup[1] if lookup else KnowledgeConfig.min_psi,
+            ),
             m.rec,
         )
         for i, e in enumerate(seq):

@@ -63,8 +63,8 @@ class KnowledgeConfig:
     so that a label learned from wrong answers meets contradicting evidence."""
 
     guards: GuardConfig = field(default_factory=GuardConfig)
-    min_view_share: float = 0.5
-    min_psi: float = 0.1
+    min_view_share: float = 0.75
+    min_psi: float = 0.0
     synchronous: str = "FULL"
     esf_seed: int = 0
     audit_every: int = 0

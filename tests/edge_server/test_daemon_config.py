@@ -21,11 +21,11 @@ def test_example_config_loads() -> None:
 
 
 def test_learn_settings_reach_the_knowledge_config() -> None:
-    cfg = from_mapping({"learn": {"min_agree": 3, "min_view_share": 0.75, "audit_every": 5}})
+    cfg = from_mapping({"learn": {"min_agree": 3, "min_view_share": 0.6, "audit_every": 5}})
     kc = cfg.learn.knowledge()
-    assert kc.guards.min_agree == 3.0 and kc.min_view_share == 0.75 and kc.audit_every == 5
+    assert kc.guards.min_agree == 3.0 and kc.min_view_share == 0.6 and kc.audit_every == 5
     example = load(ROOT / "deploy" / "edge.toml").learn.knowledge()
-    assert example.min_view_share == 0.5 and example.guards.min_agree == 2.0
+    assert example.min_view_share == 0.75 and example.guards.min_agree == 2.0
 
 
 def test_recognition_workers_run_at_lower_priority() -> None:

@@ -17,7 +17,7 @@ from tests.edge_server import knowledge_support as ks
 #: what the poisoned cloud may say instead: known names, the other unfamiliar kind, free text
 NAMES = ["box", "tin can", "soccer ball", "torus", "cone", "toy"]
 POISON = 0.3
-BOUND = 0.15  # measured 0.0 here (0 of 17 accepted); min_agree=1: 0.5 (4 of 8)
+BOUND = 0.15  # measured 0.0 here (0 of 19 accepted); min_agree=1: 0.5 (4 of 8)
 
 
 def run(tmp: Path, guards: GuardConfig, seed: int) -> tuple[int, int, int]:
