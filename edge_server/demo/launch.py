@@ -134,7 +134,15 @@ def fetch(url: str) -> bytes:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m edge_server.demo", description=__doc__)
     ap.add_argument("--out", type=Path, default=Path("out"))
-    ap.add_argument("--world", default="demo")
+    ap.add_argument("--world", default="demo", help="world name or .toml/.json file")
+    ap.add_argument(
+        "--generate",
+        type=int,
+        default=None,
+        metavar="SEED",
+        help="a generated room (firmware_bridge.sim.generate; written to OUT/world-SEED.toml) "
+        "instead of --world; it has no survey spots, so the agent explores",
+    )
     ap.add_argument("--time-scale", type=float, default=4.0, help="emulated s per wall s")
     ap.add_argument(
         "--cloud-scale",
@@ -153,6 +161,11 @@ def main(argv: list[str] | None = None) -> int:
                   "robot.json", "cloud-latency.sqlite", "camera.sock"):  # fmt: skip
         (out / stale).unlink(missing_ok=True)
     py = sys.executable
+    world = args.world
+    if args.generate is not None:
+        from firmware_bridge.sim.generate import write_world  # lazy: the demo's offline side
+
+        world = str(write_world(args.generate, out / f"world-{args.generate}.toml"))
     url = f"tcpq://127.0.0.1:{free_port()}"
     procs = Procs(out)
     hub = ensure_hub(url)
@@ -173,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
         cloud_url = line.split()[1]
         print(f"demo: public-cloud simulator on {cloud_url}", flush=True)
         robot = procs.start("robot", [
-            py, "-m", "firmware_bridge.sim.robot", "--world", args.world,
+            py, "-m", "firmware_bridge.sim.robot", "--world", world,
             "--camera", f"unix:{out / 'camera.sock'}", "--time-scale", str(args.time_scale),
             "--ready-file", str(out / "robot.json"), "--truth", str(out / "truth.json"),
         ])  # fmt: skip

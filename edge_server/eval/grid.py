@@ -85,14 +85,17 @@ def cell_centres(grid: OccupancyGrid) -> tuple[npt.NDArray[np.float64], npt.NDAr
 
 
 def truth_occupied(grid: OccupancyGrid, world: Any) -> BoolA:
-    """Cells (the grid's shape) whose centre lies in a wall, a table's or an object's footprint."""
+    """Cells (the grid's shape) whose centre lies in a wall, a wall block's, a table's or an
+    object's footprint."""
     x, y = cell_centres(grid)
     hx, hy = world.size_x / 2, world.size_y / 2
     occ: BoolA = (np.abs(x) > hx) | (np.abs(y) > hy)  # walls (0.1 m thick) and beyond
-    for t in world.tables:
-        c, s = math.cos(t.yaw_rad), math.sin(t.yaw_rad)
-        u, v = c * (x - t.x) + s * (y - t.y), -s * (x - t.x) + c * (y - t.y)
-        occ |= (np.abs(u) <= t.length / 2) & (np.abs(v) <= t.depth / 2)
+    rects = [(t.x, t.y, t.yaw_rad, t.length, t.depth) for t in world.tables]
+    rects += [(b.x, b.y, b.yaw_rad, b.length, b.thickness) for b in getattr(world, "walls", ())]
+    for tx, ty, yaw, length, depth in rects:
+        c, s = math.cos(yaw), math.sin(yaw)
+        u, v = c * (x - tx) + s * (y - ty), -s * (x - tx) + c * (y - ty)
+        occ |= (np.abs(u) <= length / 2) & (np.abs(v) <= depth / 2)
     for o in world.truth():
         (cx, cy, _), (ex, ey, _) = o["position_m"], o["extents_m"]
         occ |= (np.abs(x - cx) <= ex / 2) & (np.abs(y - cy) <= ey / 2)

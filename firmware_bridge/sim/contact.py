@@ -1,8 +1,9 @@
 """Contact between the emulated base and the world: which bumper side touches what.
 
-Obstacles are the world's walls (the room boundary), table footprints (rectangles) and object
-footprints (circles from their extents). The Create 2's bumper covers the front half of the base;
-a contact within ±25° of the heading presses both sides. Pure functions over the world geometry.
+Obstacles are the world's walls (the room boundary), table and wall-block footprints
+(rectangles) and object footprints (circles from their extents). The Create 2's bumper covers
+the front half of the base; a contact within ±25° of the heading presses both sides.
+Pure functions over the world geometry.
 """
 
 from __future__ import annotations
@@ -28,7 +29,9 @@ def obstacles(world: World) -> Obstacles:
     for t in world.truth():
         ex, ey = t["extents_m"][0], t["extents_m"][1]
         circles.append((t["footprint_m"][0], t["footprint_m"][1], math.hypot(ex, ey) / 2))
-    rects = tuple((t.x, t.y, t.yaw_rad, t.length / 2, t.depth / 2) for t in world.tables)
+    rects = tuple((t.x, t.y, t.yaw_rad, t.length / 2, t.depth / 2) for t in world.tables) + tuple(
+        (b.x, b.y, b.yaw_rad, b.length / 2, b.thickness / 2) for b in world.walls
+    )
     return Obstacles(world.size_x / 2, world.size_y / 2, tuple(circles), rects)
 
 

@@ -1,8 +1,9 @@
 """The emulated robot as its own process: the Create 2 emulator on a pseudo-terminal plus the
 simulated RGB-D camera rendering the world from the emulator's true pose, served on a socket.
 
-    python -m firmware_bridge.sim.robot --world demo --camera unix:/tmp/robocloud-camera.sock \\
-        [--time-scale 1] [--rate 30] [--seed 0] [--serial-link PATH] [--ready-file F] [--truth F]
+    python -m firmware_bridge.sim.robot --world demo|FILE|--generate SEED \\
+        --camera unix:/tmp/robocloud-camera.sock [--time-scale 1] [--rate 30] [--seed 0] \\
+        [--serial-link PATH] [--ready-file F] [--truth F] [--write-world FILE]
 
 When ready it prints one JSON line on stdout (and writes it to --ready-file):
     {"serial": <device path for pyserial>, "pty": "/dev/pts/N", "camera": <address>,
@@ -142,6 +143,16 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m firmware_bridge.sim.robot", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     ap.add_argument("--world", default="demo", help="world name or .toml/.json file (default demo)")
+    ap.add_argument(
+        "--generate",
+        type=int,
+        default=None,
+        metavar="SEED",
+        help="a generated room (firmware_bridge.sim.generate) instead of --world",
+    )
+    ap.add_argument(
+        "--write-world", type=Path, default=None, help="with --generate: also write the world file"
+    )
     ap.add_argument("--camera", default=DEFAULT_CAMERA, help="unix:/path or tcp:127.0.0.1:PORT")
     ap.add_argument("--time-scale", type=float, default=1.0, help="emulated s per wall s")
     ap.add_argument(
@@ -160,7 +171,14 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=args.log_level, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")  # fmt: skip
     try:
-        world = load_world(args.world)
+        if args.generate is not None:
+            from firmware_bridge.sim.generate import generate, write_world
+
+            if args.write_world is not None:
+                write_world(args.generate, args.write_world)
+            world = generate(args.generate)
+        else:
+            world = load_world(args.world)
         robot = EmulatedRobot(
             world,
             args.camera,

@@ -11,7 +11,7 @@ from firmware_bridge.sim.world import World, load_world, shipped_worlds
 
 def truth_document(w: World) -> dict[str, Any]:
     """The world's ground truth as one JSON-able document: name, room size, start pose (x m, y m,
-    heading rad), survey spots, tables and objects (`World.truth()`)."""
+    heading rad), survey spots, tables, interior wall blocks and objects (`World.truth()`)."""
     return {
         "name": w.name,
         "room_m": [w.size_x, w.size_y],
@@ -21,6 +21,10 @@ def truth_document(w: World) -> dict[str, Any]:
             {"name": t.name, "position_m": [t.x, t.y], "yaw_rad": t.yaw_rad,
              "size_m": [t.length, t.depth, t.height]}
             for t in w.tables
+        ],
+        "walls": [
+            {"position_m": [b.x, b.y], "yaw_rad": b.yaw_rad, "size_m": [b.length, b.thickness]}
+            for b in w.walls
         ],
         "objects": w.truth(),
     }  # fmt: skip

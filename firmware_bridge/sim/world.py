@@ -12,6 +12,10 @@ from +x.
     pose = [0.0, 0.0, 0.0]         # robot start: x m, y m, heading deg
     [survey]
     points_m = [[-1.8, 0.4]]       # optional: free spots from which turning in place sees all
+    [[walls]]                      # optional: interior wall blocks (full height), e.g. the
+    position_m = [3.0, 3.0]        #   corner of an L-shaped room; centre of the block
+    yaw_deg = 0.0
+    size_m = [4.0, 4.0]            # length (along yaw), thickness
     [[tables]]
     name = "desk"
     position_m = [3.5, 4.0]
@@ -59,6 +63,17 @@ class Table:
 
 
 @dataclass(frozen=True)
+class Wall:
+    """An interior wall block from the floor to the room's wall height (centre, yaw, metres)."""
+
+    x: float
+    y: float
+    yaw_rad: float
+    length: float
+    thickness: float
+
+
+@dataclass(frozen=True)
 class Placement:
     id: int
     cls: str
@@ -81,6 +96,7 @@ class World:
     tables: tuple[Table, ...]
     objects: tuple[Placement, ...]
     survey: tuple[tuple[float, float], ...] = ()  # free spots from which a turn sees every object
+    walls: tuple[Wall, ...] = ()  # interior wall blocks (an L-shaped room's cut-out corner)
 
     def support_height(self, on: str) -> float:
         if on == "floor":
@@ -146,7 +162,11 @@ def structure_meshes(w: World) -> list[Mesh]:
         box(0.1, w.size_y, wh).translated((hx + 0.05, 0.0, 0.0)),
         box(0.1, w.size_y, wh).translated((-hx - 0.05, 0.0, 0.0)),
     ]
-    return [floor, *walls, *(_table_mesh(t) for t in w.tables)]
+    blocks = [
+        box(b.length, b.thickness, wh).transformed(pose_matrix(b.x, b.y, 0.0, b.yaw_rad))
+        for b in w.walls
+    ]
+    return [floor, *walls, *(_table_mesh(t) for t in w.tables), *blocks]
 
 
 def bodies(w: World, appearance_seed: int | None = None) -> list[Body]:
@@ -227,6 +247,14 @@ def parse_world(doc: dict[str, Any], where: str = "world") -> World:
                 raise WorldFileError(f"{tw}: size {tl}x{td}x{th} m out of range")
             yaw = math.radians(float(t.get("yaw_deg", 0.0)))
             tables.append(Table(str(t["name"]), tx, ty, yaw, tl, td, th))
+        blocks = []
+        for i, b in enumerate(_section(doc, "walls", list, where)):
+            bw = f"{where} walls[{i}]"
+            bx, by = _num(b, "position_m", 2, bw)
+            bl, bt = _num(b, "size_m", 2, bw)
+            if not (0.05 <= bl <= 100 and 0.05 <= bt <= 100):
+                raise WorldFileError(f"{bw}: size {bl}x{bt} m out of range")
+            blocks.append(Wall(bx, by, math.radians(float(b.get("yaw_deg", 0.0))), bl, bt))
         objs = []
         for i, o in enumerate(_section(doc, "objects", list, where)):
             ow = f"{where} objects[{i}]"
@@ -267,6 +295,7 @@ def parse_world(doc: dict[str, Any], where: str = "world") -> World:
         tables=tuple(tables),
         objects=tuple(objs),
         survey=survey,
+        walls=tuple(blocks),
     )
     for p in objs:
         w.support_height(p.on)
