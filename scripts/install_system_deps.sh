@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
 # System packages RoboCloud's tests and demo need on a fresh Debian machine (run as root).
 #   libusb-1.0-0          Open3D will not import without it
-#   iproute2              `ip netns` for the multicast test inside a private network namespace
+#   iproute2              `ip netns` for the multicast test inside a private network namespace;
+#                         `tc` (tbf rate caps) for the fault lab (tests/netlab.py)
+#   nftables              the fault lab's packet loss and partitions (this kernel has no netem; no
+#                         iptables installed: nft's netdev ingress `numgen random` drops per packet)
 #   default-jdk-headless  LCM's TCP hub (lcm.lcm.TCPService) and the lcm-spy types jar
 #   xvfb                  lcm-spy needs a display
 #   chromium              the web page's headless-browser test
@@ -12,7 +15,7 @@
 # With --bench also what only the benches use:
 #   opencv-doc            real stereo depth (Middlebury "Aloe" sample data) for bench/codec.py
 set -euo pipefail
-pkgs=(libglib2.0-0 libusb-1.0-0 iproute2 default-jdk-headless xvfb chromium chromium-driver opencv-data
+pkgs=(libglib2.0-0 libusb-1.0-0 iproute2 nftables default-jdk-headless xvfb chromium chromium-driver opencv-data
   wireguard-go wireguard-tools)
 if [ "${1:-}" = "--bench" ]; then pkgs+=(opencv-doc); fi
 missing=()
