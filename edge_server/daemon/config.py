@@ -2,7 +2,8 @@
 
     [link]   lcm_url, start_hub
     [http]   host, port, token_env, token_file, port_file
-    [work]   model_dir, workers, queue_size, max_open_requests, view_timeout_s, heartbeat_s,
+    [work]   model_dir, workers, queue_size, robot_queue_size, max_open_requests,
+             robot_open_requests, view_timeout_s, heartbeat_s,
              max_pool_rebuilds, pool_rebuild_backoff_s, max_view_bytes, max_t_tol_ms
     [map]    db_path, merge_radius_m, shared_frame, use_external_pose
     [learn]  enabled, db_path, guards, lookup, retrain (the knowledge loop)
@@ -79,7 +80,10 @@ class WorkConfig:
     workers: recognition processes (0 = one per core); worker_nice: how
     much lower the workers' CPU priority is than the daemon's (0-19; the loop that answers
     deadlines must not queue behind them); queue_size: views waiting for a worker before new
-    ones are answered `busy`; max_open_requests: objects in progress at once; view_timeout_s:
+    ones are answered `busy`; robot_queue_size: views of one robot waiting at most (its quota:
+    beyond it that robot's views are `busy`; robots are served in turn, docs/scale.md);
+    max_open_requests: objects in progress at once; robot_open_requests: objects of one robot
+    in progress at once (a robot opening more gets `busy`); view_timeout_s:
     how long after an object's last view the edge stops waiting for the rest; heartbeat_s:
     RC_STATUS period. max_pool_rebuilds: consecutive rebuilds of a worker pool whose worker died
     before recognition is declared down (/healthz "failed", no watchdog); pool_rebuild_backoff_s:
@@ -95,7 +99,9 @@ class WorkConfig:
     workers: int = 0
     worker_nice: int = 10
     queue_size: int = 64
+    robot_queue_size: int = 16
     max_open_requests: int = 256
+    robot_open_requests: int = 32
     view_timeout_s: float = 5.0
     heartbeat_s: float = 1.0
     max_pool_rebuilds: int = 5
@@ -119,6 +125,8 @@ class WorkConfig:
         _check(self.psi in ("openset", "votes"), "work.psi", "must be 'openset' or 'votes'")
         _check(self.queue_size >= 1, "work.queue_size", "must be >= 1")
         _check(self.max_open_requests >= 1, "work.max_open_requests", "must be >= 1")
+        _check(self.robot_queue_size >= 1, "work.robot_queue_size", "must be >= 1")
+        _check(self.robot_open_requests >= 1, "work.robot_open_requests", "must be >= 1")
         _check(
             self.view_timeout_s > 0 and math.isfinite(self.view_timeout_s),
             "work.view_timeout_s",

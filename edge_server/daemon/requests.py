@@ -47,15 +47,26 @@ class RequestTable(Generic[A]):
     max_open: bound on open requests (memory); a view of a new request beyond it is BUSY.
     view_timeout_s: how long after a request's last view the edge stops waiting for the rest.
     max_views: views per request accepted (view_count is checked against it).
+    max_open_per_robot: open requests of one robot; its view of a new request beyond it is BUSY
+    (so one robot opening objects without end cannot fill the table for the others).
     """
 
-    def __init__(self, view_timeout_s: float, max_open: int = 1000, max_views: int = 16) -> None:
-        if view_timeout_s <= 0 or max_open <= 0 or max_views <= 0:
-            raise ValueError("view_timeout_s, max_open and max_views must be positive")
+    def __init__(
+        self,
+        view_timeout_s: float,
+        max_open: int = 1000,
+        max_views: int = 16,
+        max_open_per_robot: int | None = None,
+    ) -> None:
+        per_robot = max_open if max_open_per_robot is None else max_open_per_robot
+        if view_timeout_s <= 0 or max_open <= 0 or max_views <= 0 or per_robot <= 0:
+            raise ValueError("view_timeout_s, max_open, max_views and per robot must be positive")
         self.view_timeout_s = view_timeout_s
         self.max_open = max_open
         self.max_views = max_views
+        self.max_open_per_robot = per_robot
         self.open: dict[tuple[str, str], Request[A]] = {}
+        self.open_by_robot: dict[str, int] = {}
         self.done: dict[tuple[str, str], float] = {}  # recently finished: late re-sends are dups
 
     def admit(
@@ -74,8 +85,12 @@ class RequestTable(Generic[A]):
         if req is None:
             if len(self.open) >= self.max_open:
                 return Ack.BUSY, f"{len(self.open)} requests open"
+            mine = self.open_by_robot.get(robot, 0)
+            if mine >= self.max_open_per_robot:
+                return Ack.BUSY, f"robot quota: {mine} requests of this robot open"
             req = Request(key, count, now, now)
             self.open[key] = req
+            self.open_by_robot[robot] = mine + 1
         if count != req.expected:
             return Ack.BAD_PAYLOAD, f"view_count {count} differs from {req.expected} seen before"
         if index in req.arrived:
@@ -90,7 +105,7 @@ class RequestTable(Generic[A]):
         if req is not None:
             req.arrived.discard(index)
             if not req.arrived:
-                del self.open[(robot, request)]
+                self._close((robot, request))
 
     def answer(
         self, robot: str, request: str, index: int, answer: A | None, error: str = ""
@@ -110,12 +125,20 @@ class RequestTable(Generic[A]):
             timed_out = now - req.last_s >= self.view_timeout_s and not req.pending
             if complete or timed_out:
                 out.append(req)
-                del self.open[key]
+                self._close(key)
                 self.done[key] = now
         for key, t in list(self.done.items()):
             if now - t > 10 * self.view_timeout_s:
                 del self.done[key]
         return out
+
+    def _close(self, key: tuple[str, str]) -> None:
+        del self.open[key]
+        left = self.open_by_robot.get(key[0], 1) - 1
+        if left > 0:
+            self.open_by_robot[key[0]] = left
+        else:
+            self.open_by_robot.pop(key[0], None)
 
     def next_deadline(self, now: float) -> float | None:
         """Seconds until the earliest request could time out (None if none is open)."""

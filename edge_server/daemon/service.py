@@ -29,6 +29,7 @@ from edge_server.cloud.gate import (
     Route,
 )
 from edge_server.daemon.config import EdgeConfig
+from edge_server.daemon.fairqueue import FairQueue
 from edge_server.daemon.requests import Ack, Request, RequestTable
 from edge_server.daemon.worker import ViewOutcome, detect_image, recognise
 from edge_server.errors import EdgeError, WorkerPoolError
@@ -99,9 +100,12 @@ class EdgeService:
         self.confidence = confidence or Confidence("votes", None, 1.0, cfg.work.min_view_agreement)
         self.clock = clock
         self.table: RequestTable[tuple[ViewOutcome, ViewMeta]] = RequestTable(
-            cfg.work.view_timeout_s, cfg.work.max_open_requests
+            cfg.work.view_timeout_s,
+            cfg.work.max_open_requests,
+            max_open_per_robot=cfg.work.robot_open_requests,
         )
-        self.queue: asyncio.Queue[Job] = asyncio.Queue(cfg.work.queue_size)
+        # per-robot quotas, robots served in turn: a flooding robot gets the BUSY acks
+        self.queue: FairQueue[Job] = FairQueue(cfg.work.queue_size, cfg.work.robot_queue_size)
         self.counters: Counter[str] = Counter()
         self.external_pose: dict[str, Pose2D] = {}
         self._images_in_flight = 0
@@ -242,11 +246,11 @@ class EdgeService:
             self._ack(view, Ack.BAD_PAYLOAD, str(exc))
             self._wake.set()
             return
-        try:
-            self.queue.put_nowait(Job(robot, req, idx, bytes(view.cloud), meta))
-        except asyncio.QueueFull:
+        refused = self.queue.offer(robot, Job(robot, req, idx, bytes(view.cloud), meta))
+        if refused is not None:
             self.table.forget_view(robot, req, idx)
-            self._ack(view, Ack.BUSY, f"work queue full ({self.queue.maxsize} views)")
+            self.counters["views_busy_quota" if "quota" in refused else "views_busy_full"] += 1
+            self._ack(view, Ack.BUSY, refused)
             return
         self._ack(view, Ack.OK, "")
 
