@@ -195,6 +195,72 @@ class SurveyConfig:
 
 
 @dataclass(frozen=True)
+class ExploreConfig:
+    """Frontier exploration (`agent.explore`): the robot picks its own survey spots.
+
+    enabled: after the turn where it stands (and any configured survey poses), drive to the
+        nearest frontier of its own occupancy estimate and turn there, until no frontier is
+        reachable (covered), `budget_s` (robot seconds, from the mission's start) is spent or
+        `max_stations` turns were made.
+    resolution_m / half_extent_m: the agent's grid (a square of ±half_extent_m round the start).
+    inflate_m: how far from an occupied cell the base centre keeps (base radius + margin).
+    min_frontier_cells: smaller frontier clusters are noise.
+    cover_range_m: floor seen farther than this does not count as explored (objects there are
+        too far for the segmentation: few points, cut by the pass-through).
+    """
+
+    enabled: bool = False
+    budget_s: float = 900.0
+    max_stations: int = 30
+    resolution_m: float = 0.1
+    half_extent_m: float = 12.0
+    inflate_m: float = 0.25
+    min_frontier_cells: int = 6
+    cover_range_m: float = 2.5
+
+    def __post_init__(self) -> None:
+        _check(
+            self.budget_s > 0 and math.isfinite(self.budget_s), "explore.budget_s", "must be > 0"
+        )
+        _check(0 <= self.max_stations <= 500, "explore.max_stations", "must be in 0..500")
+        _check(0.02 <= self.resolution_m <= 0.5, "explore.resolution_m", "must be in [0.02, 0.5]")
+        _check(
+            1.0 <= self.half_extent_m <= 50.0 and self.half_extent_m / self.resolution_m <= 1000,
+            "explore.half_extent_m",
+            "must be in [1, 50] m and at most 1000 cells",
+        )
+        _check(0.0 <= self.inflate_m <= 1.0, "explore.inflate_m", "must be in [0, 1]")
+        _check(self.min_frontier_cells >= 1, "explore.min_frontier_cells", "must be >= 1")
+        _check(0.5 <= self.cover_range_m <= 10.0, "explore.cover_range_m", "must be in [0.5, 10]")
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """How the visits run (issue 18's shorter missions; each switch on its own).
+
+    order: "greedy" (nearest object next, straight drives with detours round objects seen: the
+        pinned baseline) or "tour" (a shortest tour over the objects on the robot's own grid —
+        path lengths round every obstacle seen, nearest-neighbour then 2-opt — and grid paths
+        to each viewpoint).
+    skip_blocked: before driving to a viewpoint, check it on the grid: a viewpoint inside an
+        obstacle seen or with no path to it is skipped at once (told to the edge as skipped)
+        instead of being found out by a bump or a motion timeout.
+    active: active recognition: after each view, the edge's interim answer (RC_INTERIM) decides
+        whether the next viewpoint is worth driving to; `enough` skips the rest (sent as
+        skipped views, so the result comes at once). interim_wait_s bounds the wait for it.
+    """
+
+    order: str = "greedy"
+    skip_blocked: bool = False
+    active: bool = False
+    interim_wait_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        _check(self.order in ("greedy", "tour"), "mission.order", "must be 'greedy' or 'tour'")
+        _check(0.0 <= self.interim_wait_s <= 60.0, "mission.interim_wait_s", "must be in [0, 60]")
+
+
+@dataclass(frozen=True)
 class ScanConfig:
     """The depth-derived scan (`agent.scan.depth_scan`).
 
@@ -399,6 +465,8 @@ class AgentConfig:
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     viewpoints: ViewpointConfig = field(default_factory=ViewpointConfig)
     survey: SurveyConfig = field(default_factory=SurveyConfig)
+    explore: ExploreConfig = field(default_factory=ExploreConfig)
+    mission: MissionConfig = field(default_factory=MissionConfig)
     scan: ScanConfig = field(default_factory=ScanConfig)
     link: LinkConfig = field(default_factory=LinkConfig)
 

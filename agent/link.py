@@ -6,7 +6,9 @@ acknowledgement it is re-sent (attempt 1, 2, …) at most `max_resends` times. A
 DUPLICATE means the edge already has the view. The fused result_t of a request is awaited up to
 a bound. Acks and results are matched by request id (only requests this link opened count).
 
-Acks and results arrive on this robot's own channels (`channels.for_robot`). With
+With active recognition the mission also reads the edge's interim answers (RC_INTERIM:
+`await_interim`). Acks, interims and results arrive on this robot's own channels
+(`channels.for_robot`). With
 `hub_token_file` set, the link presents that token to an off-loopback tcpq hub (docs/security.md).
 
 A refused publish (the hub restarting) is counted and treated like a lost message; LCM's tcpq
@@ -31,7 +33,7 @@ from agent.messages import Stamper
 from lcmtypes import channels
 from lcmtypes.errors import WireError
 from lcmtypes.hub_auth import present_token, read_token_file
-from lcmtypes.robocloud import result_t, view_ack_t, view_t
+from lcmtypes.robocloud import interim_t, result_t, view_ack_t, view_t
 from lcmtypes.transport import Bus
 
 log = logging.getLogger(__name__)
@@ -75,6 +77,7 @@ class EdgeLink:
         self._open: set[str] = set()
         self._acks: dict[tuple[str, int], list[Any]] = {}
         self._results: dict[str, Any] = {}
+        self._interims: dict[str, Any] = {}  # request id -> the latest interim_t
         self._last_publish_warning = -1e9
         if config.hub_token_file:  # first, so LCM re-sends it first after every reconnect
             try:
@@ -86,6 +89,8 @@ class EdgeLink:
         result_ch = channels.for_robot(channels.RC_RESULT, stamper.robot_id)
         bus.subscribe(channels.exact(ack_ch), view_ack_t, self._on_ack)
         bus.subscribe(channels.exact(result_ch), result_t, self._on_result)
+        interim_ch = channels.for_robot(channels.RC_INTERIM, stamper.robot_id)
+        bus.subscribe(channels.exact(interim_ch), interim_t, self._on_interim)
 
     # --- inbound -------------------------------------------------------------------------------
     def _on_ack(self, msg: Any) -> None:
@@ -99,6 +104,15 @@ class EdgeLink:
             self.counters["foreign_results"] += 1
             return
         self._results[msg.request_id] = msg
+
+    def _on_interim(self, msg: Any) -> None:
+        if msg.request_id not in self._open:
+            self.counters["foreign_interims"] += 1
+            return
+        self.counters["interims"] += 1
+        old = self._interims.get(msg.request_id)
+        if old is None or int(msg.views_answered) >= int(old.views_answered):
+            self._interims[msg.request_id] = msg
 
     # --- bus access ----------------------------------------------------------------------------
     def publish(self, channel: str, msg: Any) -> bool:
@@ -147,6 +161,7 @@ class EdgeLink:
     def close_request(self, request_id: str) -> None:
         self._open.discard(request_id)
         self._results.pop(request_id, None)
+        self._interims.pop(request_id, None)
         for key in [k for k in self._acks if k[0] == request_id]:
             del self._acks[key]
 
@@ -189,6 +204,22 @@ class EdgeLink:
                 log.warning("view %s/%d: no acknowledgement after %d sends", *key, sends)
                 return ViewOutcome(NO_ACK, sends, "no acknowledgement")
             log.info("view %s/%d: no acknowledgement, re-sending", *key)
+
+    def await_interim(self, request_id: str, answered: int, timeout_s: float) -> Any | None:
+        """The latest interim_t (RC_INTERIM, protocol rev. 2) of a request once it covers at
+        least `answered` views, waiting up to timeout_s; else the latest one so far (or None).
+        A result that arrives meanwhile ends the wait (there is nothing left to decide)."""
+        self.open_request(request_id)
+
+        def ready() -> bool:
+            m = self._interims.get(request_id)
+            return request_id in self._results or (
+                m is not None and int(m.views_answered) >= answered
+            )
+
+        if not self._wait_for(ready, timeout_s):
+            self.counters["interim_timeouts"] += 1
+        return self._interims.get(request_id)
 
     def await_result(self, request_id: str, timeout_s: float | None = None) -> Any | None:
         """The fused result_t of a request, or None after the bound (result_timeout_s)."""

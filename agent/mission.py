@@ -14,6 +14,8 @@ Every capture also publishes the pose, a depth-derived scan and, with the 2D pat
 from __future__ import annotations
 
 import dataclasses
+import itertools
+import json
 import logging
 import math
 import threading
@@ -26,11 +28,19 @@ import numpy as np
 
 from agent.config import AgentConfig
 from agent.errors import MissionAborted, PerceptionError
+from agent.explore import ExploreGrid
 from agent.link import ACKED, DUPLICATE, EdgeLink
 from agent.messages import Stamper, image_msg, pose_msg, scan_msg, skipped_view_msg, view_msg
 from agent.perception import ObjectCluster, Segmentation, segment
 from agent.scan import ScanConfig, depth_scan
-from agent.survey import Candidate, CandidateMap, odom_from_base, visit_order
+from agent.survey import (
+    Candidate,
+    CandidateMap,
+    odom_from_base,
+    path_length,
+    tour_order,
+    visit_order,
+)
 from agent.viewpoints import Viewpoint, arc_waypoints, detour, plan_viewpoints, view_range
 from firmware_bridge.camera.base import DepthCamera, Frame, Mount
 from firmware_bridge.errors import CameraError, LinkError, MotionError
@@ -59,14 +69,15 @@ class MobileBase(Protocol):
 
 
 #: view outcomes after which no view of that viewpoint reaches the edge
-SKIPPED = frozenset({"unreachable", "sensor_error", "not_seen", "encode_error"})
+SKIPPED = frozenset({"unreachable", "sensor_error", "not_seen", "encode_error", "enough"})
 
 
 @dataclass(frozen=True)
 class ViewRecord:
     """One planned view: status sent | duplicate | no_ack | bad_payload | unreachable |
-    not_seen | sensor_error | encode_error; sends (1 + re-sends); cloud bytes; points; CPU ms
-    of the view's processing (capture decode, scan, segment, compress, message)."""
+    not_seen | sensor_error | encode_error | enough (active recognition: not needed); sends
+    (1 + re-sends); cloud bytes; points; CPU ms of the view's processing (capture decode, scan,
+    segment, compress, message)."""
 
     index: int
     angle_rad: float
@@ -132,6 +143,24 @@ class Mission:
         self.stopping = threading.Event()
         self.last_progress = time.monotonic()
         self._frame_id = 0
+        ex = config.explore
+        self.grid = ExploreGrid(
+            ex.resolution_m,
+            ex.half_extent_m,
+            ex.inflate_m,
+            ex.min_frontier_cells,
+            cover_range_m=ex.cover_range_m,
+        )
+        self.times: dict[str, float] = {}  # robot seconds per phase (wall s x time scale)
+        self._t0 = time.monotonic()
+
+    def robot_s(self) -> float:
+        """Robot seconds since the mission started (the base's time scale applied)."""
+        return (time.monotonic() - self._t0) * self.cfg.base.time_scale
+
+    def _timed(self, phase: str, t_wall0: float) -> None:
+        dt = (time.monotonic() - t_wall0) * self.cfg.base.time_scale
+        self.times[phase] = self.times.get(phase, 0.0) + dt
 
     def progress(self) -> None:
         """Mark liveness (the daemon stops its watchdog pings when this goes stale); raise
@@ -151,6 +180,8 @@ class Mission:
         st = self.stamper
         self.link.publish(channels.RC_POSE, pose_msg(st.header(channels.RC_POSE), pose))
         scan = depth_scan(frame, self.scan_cfg)
+        self.grid.mark_free(pose[0], pose[1], self.cfg.viewpoints.base_radius_m)
+        self.grid.integrate(pose, scan)
         sensor = (self.mount.forward_m, 0.0)
         self.link.publish(
             channels.RC_SCAN, scan_msg(st.header(channels.RC_SCAN), pose, scan, sensor)
@@ -174,6 +205,12 @@ class Mission:
             self.progress()  # a stop request aborts primitives with MotionError: re-raise it
             self.counters["motion_failures"] += 1
             log.warning("%s failed: %s", action, exc)
+            try:  # whatever stopped the base is just ahead of it: on the robot's own map
+                x, y, th = self.base.pose()
+                ahead = self.cfg.viewpoints.base_radius_m + 0.08
+                self.grid.mark_blocked(x + ahead * math.cos(th), y + ahead * math.sin(th))
+            except (MotionError, LinkError):
+                pass
             try:
                 self.base.stop()
                 self.base.drive(-0.15)  # back off a bump before trying elsewhere
@@ -200,29 +237,86 @@ class Mission:
 
     # --- survey --------------------------------------------------------------------------------
     def survey(self) -> list[Candidate]:
+        t_wall0 = time.monotonic()
         self.state = "surveying"
         found = CandidateMap(self.cfg.survey.merge_radius_m)
         poses = [(p[0], p[1], math.radians(p[2])) for p in self.cfg.survey.poses]
         stations: list[Pose | None] = [None, *poses] if not poses else list(poses)
-        steps = self.cfg.survey.steps
         for station in stations:
             if station is not None and self._move("survey go_to", self.base.go_to, *station):
                 continue
-            for i in range(steps):
-                got = self._sense()
-                self.counters["survey_frames"] += 1
-                objs = got[2].objects if isinstance(got, tuple) else ()
-                pose = got[1] if isinstance(got, tuple) else self.base.pose()
-                for obj in objs:
-                    if obj.truncated:  # cut by the image border or the pass-through range
-                        continue
-                    xyz = odom_from_base(pose, obj.centroid_base)
-                    found.add(xyz, obj.n_points, obj.support, tuple(obj.extent_m.tolist()))
-                if i < steps - 1:
-                    self._move("survey rotate", self.base.rotate, 2.0 * math.pi / steps)
+            self._turn(found)
+        if self.cfg.explore.enabled:
+            self.explore(found)
         cands = found.confirmed(self.cfg.survey.min_sightings)
         log.info("survey: %d candidates (%d seen)", len(cands), len(found.candidates))
+        self._timed("survey", t_wall0)
         return cands
+
+    def _turn(self, found: CandidateMap) -> None:
+        """Turn in place through 360° in `survey.steps` captures, adding what is seen."""
+        steps = self.cfg.survey.steps
+        for i in range(steps):
+            got = self._sense()
+            self.counters["survey_frames"] += 1
+            objs = got[2].objects if isinstance(got, tuple) else ()
+            pose = got[1] if isinstance(got, tuple) else self.base.pose()
+            for obj in objs:
+                if obj.truncated:  # cut by the image border or the pass-through range
+                    continue
+                xyz = odom_from_base(pose, obj.centroid_base)
+                found.add(xyz, obj.n_points, obj.support, tuple(obj.extent_m.tolist()))
+            if i < steps - 1:
+                self._move("survey rotate", self.base.rotate, 2.0 * math.pi / steps)
+
+    def explore(self, found: CandidateMap) -> None:
+        """Frontier exploration (`agent.explore`): drive to the next frontier and turn there,
+        until none is reachable, the budget is spent or `max_stations` turns were made. A leg
+        that fails (bump, timeout) leaves its obstacle on the grid; a goal that cannot be
+        reached is marked so that it is not chosen again."""
+        ex = self.cfg.explore
+        stations = 0
+        why = "no frontier left"
+        while True:
+            if stations >= ex.max_stations:
+                why = f"{stations} stations"
+                break
+            if self.robot_s() >= ex.budget_s:
+                why = f"budget {ex.budget_s:.0f} s spent"
+                break
+            here = self.base.pose()
+            goal = self.grid.next_goal((here[0], here[1]))
+            if goal is None:
+                break
+            self.state = f"exploring: station {stations + 1} ({goal.x:.1f}, {goal.y:.1f})"
+            log.info(
+                "explore: frontier of %d cells at (%.2f, %.2f), path %.1f m in %d legs",
+                goal.cluster_cells, goal.x, goal.y, goal.length_m, len(goal.path),
+            )  # fmt: skip
+            if not self._follow(goal.path, "explore"):
+                self.counters["explore_failed_goals"] += 1
+                self.grid.mark_blocked(goal.x, goal.y, 0.15)
+                continue
+            stations += 1
+            self.counters["explore_stations"] += 1
+            self._turn(found)
+        log.info(
+            "explore: done after %d stations (%s); %.1f m2 known, %d candidates seen",
+            stations, why, self.grid.known_area_m2(), len(found.candidates),
+        )  # fmt: skip
+
+    def _follow(self, path: tuple[tuple[float, float], ...], what: str) -> bool:
+        """Drive along waypoints (each leg faces along itself); False at the first failure."""
+        here = self.base.pose()
+        prev = (here[0], here[1])
+        for x, y in path:
+            if math.hypot(x - prev[0], y - prev[1]) < 0.02:
+                continue
+            th = math.atan2(y - prev[1], x - prev[0])
+            if self._move(f"{what} go_to", self.base.go_to, x, y, th):
+                return False
+            prev = (x, y)
+        return True
 
     # --- visits --------------------------------------------------------------------------------
     def _nearest(
@@ -236,22 +330,53 @@ class Mission:
                 best, best_d, best_xyz = obj, d, xyz
         return best, best_xyz
 
-    def _view(self, cand: Candidate, request_id: str, vp: Viewpoint, count: int) -> ViewRecord:
+    def _legs(self, cand: Candidate, vp: Viewpoint) -> tuple[tuple[float, float, float], ...] | str:
+        """The base poses to drive through to the viewpoint, or why it is skipped unvisited.
+
+        greedy: round the viewpoint circle (`arc_waypoints`) with detours round the objects
+        seen; tour: the grid path round every obstacle seen. skip_blocked: a viewpoint the
+        robot's grid shows inside an obstacle or cut off is skipped before driving."""
         here = self.base.pose()
         obj_xy = (cand.xyz[0], cand.xyz[1])
+        mc = self.cfg.mission
+        planned = None
+        if mc.skip_blocked or mc.order == "tour":
+            planned = self.grid.path_to((here[0], here[1]), (vp.x, vp.y))
+            if planned is None and mc.skip_blocked:
+                return "blocked or cut off on the robot's grid"
+        if mc.order == "tour" and planned is not None:
+            pts = [(here[0], here[1]), *planned[0]]
+            legs = [
+                (b[0], b[1], math.atan2(b[1] - a[1], b[0] - a[0]))
+                for a, b in itertools.pairwise(pts)
+                if math.hypot(b[0] - a[0], b[1] - a[1]) >= 0.02
+            ]
+            return (*legs, (vp.x, vp.y, vp.theta))
         arc = arc_waypoints(obj_xy, (here[0], here[1]), vp)
         others = [(c.xyz[0], c.xyz[1]) for c in self.known if c.object_id != cand.object_id]
         around = detour((here[0], here[1]), (arc[0][0], arc[0][1]), others)
-        legs: list[tuple[float, float, float]] = []
+        out: list[tuple[float, float, float]] = []
         prev = (here[0], here[1])
         for x, y in around:  # face along the leg; the arc's poses face the object
-            legs.append((x, y, math.atan2(y - prev[1], x - prev[0])))
+            out.append((x, y, math.atan2(y - prev[1], x - prev[0])))
             prev = (x, y)
-        for wp in (*legs, *arc):
+        return (*out, *arc)
+
+    def _view(self, cand: Candidate, request_id: str, vp: Viewpoint, count: int) -> ViewRecord:
+        obj_xy = (cand.xyz[0], cand.xyz[1])
+        t_drive = time.monotonic()
+        legs = self._legs(cand, vp)
+        if isinstance(legs, str):
+            self.counters["views_blocked"] += 1
+            self._timed("drive", t_drive)
+            return ViewRecord(vp.index, vp.angle_rad, "unreachable", legs)
+        for wp in legs:
             why = self._move(f"go_to viewpoint {vp.index}", self.base.go_to, *wp)
             if why:
                 self.counters["views_unreachable"] += 1
+                self._timed("drive", t_drive)
                 return ViewRecord(vp.index, vp.angle_rad, "unreachable", why)
+        self._timed("drive", t_drive)
         if self.cfg.base.settle_s:
             time.sleep(self.cfg.base.settle_s)
         t0 = time.process_time()
@@ -289,7 +414,9 @@ class Mission:
             with_crop=self.cfg.link.send_crop,
         )
         cpu_ms = (time.process_time() - t0) * 1e3
+        t_wait = time.monotonic()
         out = self.link.send_view(msg)
+        self._timed("wait", t_wait)
         self.counters["views_" + out.status] += 1
         status = "sent" if out.status == ACKED else out.status
         if out.status in (ACKED, DUPLICATE):
@@ -348,6 +475,13 @@ class Mission:
     def visit(self, cand: Candidate) -> ObjectReport:
         request_id = f"{self.stamper.robot_id}-{self.run_id}-{cand.object_id}"
         here = self.base.pose()
+        free = None
+        if self.cfg.mission.skip_blocked:  # shift viewpoints off what the grid shows occupied
+            trav = self.grid.traversable()
+
+            def free(x: float, y: float) -> bool:
+                return self.grid.is_traversable(x, y, trav)
+
         vps = plan_viewpoints(
             (cand.xyz[0], cand.xyz[1]),
             (here[0], here[1]),
@@ -355,12 +489,34 @@ class Mission:
             self.mount.forward_m,
             radius_m=self.view_range(cand),
             obstacles=self.obstacles(cand),
+            max_shift_deg=60.0 if free is not None else 45.0,
+            free=free,
         )
         self.link.open_request(request_id)
-        views = []
-        for vp in vps:
+        views: list[ViewRecord] = []
+        enough = None
+        for k, vp in enumerate(vps):
+            if (
+                enough is None
+                and self.cfg.mission.active
+                and any(v.status == "sent" for v in views)
+            ):
+                t_wait = time.monotonic()
+                m = self.link.await_interim(request_id, k, self.cfg.mission.interim_wait_s)
+                self._timed("wait", t_wait)
+                if m is not None and m.enough:
+                    enough = m
+                    self.counters["active_stops"] += 1
+                    log.info(
+                        "object %d: enough after %d of %d views (%s, %.2f): the rest skipped",
+                        cand.object_id, k, len(vps), m.label, m.confidence,
+                    )  # fmt: skip
             self.state = f"object {cand.object_id} view {vp.index + 1}/{len(vps)}"
-            rec = self._view(cand, request_id, vp, len(vps))
+            if enough is not None:
+                rec = ViewRecord(vp.index, vp.angle_rad, "enough", f"interim {enough.label}")
+                self.counters["views_enough"] += 1
+            else:
+                rec = self._view(cand, request_id, vp, len(vps))
             if rec.status in SKIPPED:
                 self._tell_skipped(cand, request_id, vp, len(vps), rec)
             log.info(
@@ -379,7 +535,9 @@ class Mission:
             self.link.close_request(request_id)
             return ObjectReport(cand.object_id, request_id, xyz, tuple(views), "no_views")
         self.state = f"object {cand.object_id}: awaiting result"
+        t_wait = time.monotonic()
         res = self.link.await_result(request_id)
+        self._timed("wait", t_wait)
         self.link.close_request(request_id)
         if res is None:
             log.warning(
@@ -410,9 +568,71 @@ class Mission:
         answers a request id once, and would take a repeated mission's views as re-sends."""
         self.runs += 1
         self.run_id = self.base_run_id if self.runs == 1 else f"{self.base_run_id}.{self.runs}"
+        self._t0 = time.monotonic()
+        self.times.clear()
         cands = self.survey()
         self.known = list(cands)
         here = self.base.pose()
-        reports = [self.visit(c) for c in visit_order(cands, (here[0], here[1]))]
+        if self.cfg.mission.order == "tour":
+            order = self.tour(cands)
+        else:
+            order = visit_order(cands, (here[0], here[1]))
+        t_visits = time.monotonic()
+        reports = [self.visit(c) for c in order]
+        self._timed("visits", t_visits)
         self.state = "done"
+        summary = {
+            "mission_s": round(self.robot_s(), 1),
+            "times_s": {k: round(v, 1) for k, v in sorted(self.times.items())},
+            "candidates": len(cands),
+            "views_sent": sum(v.status == "sent" for r in reports for v in r.views),
+            "views_planned": sum(len(r.views) for r in reports),
+            "counters": dict(sorted(self.counters.items())),
+        }
+        log.info("mission summary: %s", json.dumps(summary, sort_keys=True))
         return MissionReport(self.counters["survey_frames"], len(cands), tuple(reports))
+
+    def tour(self, cands: list[Candidate]) -> list[Candidate]:
+        """The visiting order as a short tour (`survey.tour_order`) over path lengths on the
+        robot's grid: from the robot and between the reachable cells nearest each object
+        (straight-line distance x 2 where the grid finds no path)."""
+        if len(cands) <= 1:
+            return list(cands)
+        here = self.base.pose()
+        trav = self.grid.traversable()
+        d0, _ = self.grid.distances((here[0], here[1]), trav)
+        reach = np.isfinite(d0)
+        g = self.grid
+        idx = np.arange(g.n) * g.res - g.half + g.res / 2
+        anchors = []
+        for c in cands:
+            if reach.any():
+                dd = (idx[None, :] - c.xyz[0]) ** 2 + (idx[:, None] - c.xyz[1]) ** 2
+                r, q = np.unravel_index(np.argmin(np.where(reach, dd, np.inf)), dd.shape)
+                anchors.append((int(r), int(q)))
+            else:
+                anchors.append(g.cell(c.xyz[0], c.xyz[1]))
+
+        def fallback(i: int, j: int) -> float:
+            a, b = cands[i].xyz, cands[j].xyz
+            return 2.0 * math.hypot(a[0] - b[0], a[1] - b[1])
+
+        n = len(cands)
+        start = [
+            float(d0[a]) if math.isfinite(d0[a]) else 2.0 * cands[j].horizontal_distance(here[:2])
+            for j, a in enumerate(anchors)
+        ]
+        cost = [[0.0] * n for _ in range(n)]
+        for i in range(n):
+            di, _ = g.distances(g.centre(anchors[i]), trav)
+            for j in range(n):
+                if i != j:
+                    v = float(di[anchors[j]])
+                    cost[i][j] = v if math.isfinite(v) else fallback(i, j)
+        order = tour_order(start, cost)
+        greedy = [cands.index(c) for c in visit_order(cands, (here[0], here[1]))]
+        log.info(
+            "tour: %d objects, grid path %.1f m (greedy straight-line order: %.1f m on the grid)",
+            n, path_length(order, start, cost), path_length(greedy, start, cost),
+        )  # fmt: skip
+        return [cands[i] for i in order]

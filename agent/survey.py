@@ -7,6 +7,7 @@ a candidate seen at least `min_sightings` times is worth a visit.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -92,3 +93,42 @@ def visit_order(cands: list[Candidate], start_xy: tuple[float, float]) -> list[C
         out.append(nxt)
         here = (nxt.xyz[0], nxt.xyz[1])
     return out
+
+
+def path_length(order: list[int], start_cost: list[float], cost: list[list[float]]) -> float:
+    """Length of the open path start -> order[0] -> order[1] -> ... (metres)."""
+    if not order:
+        return 0.0
+    total = start_cost[order[0]]
+    for a, b in itertools.pairwise(order):
+        total += cost[a][b]
+    return total
+
+
+def tour_order(start_cost: list[float], cost: list[list[float]]) -> list[int]:
+    """A short open tour over n places from the robot (pure, documented heuristic): nearest
+    neighbour from the start by path cost, then 2-opt (reverse any stretch that shortens the
+    path) until no reversal helps. cost[i][j]: path cost from place i to j (metres, may be
+    asymmetric; reversal is judged on the full path length, so it stays correct); start_cost[j]:
+    from the robot to place j. With the n <= 15 objects of a room 2-opt is within a few per
+    cent of the optimum on planar instances and costs < 1 ms here."""
+    n = len(start_cost)
+    left = set(range(n))
+    order: list[int] = []
+    here = -1
+    while left:
+        nxt = min(left, key=lambda j: start_cost[j] if here < 0 else cost[here][j])
+        left.remove(nxt)
+        order.append(nxt)
+        here = nxt
+    best = path_length(order, start_cost, cost)
+    improved = True
+    while improved:
+        improved = False
+        for i in range(n - 1):
+            for j in range(i + 1, n):
+                cand = order[:i] + order[i : j + 1][::-1] + order[j + 1 :]
+                length = path_length(cand, start_cost, cost)
+                if length < best - 1e-9:
+                    order, best, improved = cand, length, True
+    return order

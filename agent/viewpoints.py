@@ -14,8 +14,9 @@ One module for the mission's open-loop views and for tours planned over them (is
   object at o and the robot at p, θ0 is the bearing from the object to the robot, so the first
   viewpoint is the nearest; viewpoint i stands on the circle of horizontal radius r at bearing
   θ0 + a_i and faces the object. A viewpoint blocked by an obstacle moves round the circle to the
-  nearest free bearing within ±45° (and says so); the base stands `forward_m` further out than
-  the camera so that the *camera* is r from the object.
+  nearest free bearing within ±45° (and says so; "free" may also be asked of the robot's
+  grid); the base stands `forward_m` further out than the camera so that the *camera* is r
+  from the object.
 - `arc_waypoints`, `detour`: how to drive there (round the circle; around objects on the way).
 No occlusion reasoning and no next-best-view: the robot drives, captures, and sends.
 """
@@ -23,7 +24,7 @@ No occlusion reasoning and no next-best-view: the robot drives, captures, and se
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from agent.config import ViewpointConfig
@@ -167,26 +168,28 @@ def plan_viewpoints(
     obstacles: Sequence[Obstacle] = (),
     shift_step_deg: float = 15.0,
     max_shift_deg: float = 45.0,
+    free: Callable[[float, float], bool] | None = None,
 ) -> tuple[Viewpoint, ...]:
     """Viewpoints around `obj_xy` at `radius_m` (default `config.radius_m`), visited in
     increasing angle around the object (so the path goes round the circle instead of crossing
     it), the first one nearest the robot. A viewpoint whose base pose an obstacle blocks moves to
     the nearest free bearing within ±max_shift_deg (angle_rad is the bearing actually used); if
-    none is free it stays and is marked `blocked`."""
+    none is free it stays and is marked `blocked`. `free(x, y)`, when given, is a second test a
+    base pose must pass (the robot's own occupancy grid: walls, tables and anything else seen)."""
     ox, oy = obj_xy
     dx, dy = robot_xy[0] - ox, robot_xy[1] - oy
     theta0 = math.atan2(dy, dx) if math.hypot(dx, dy) > 1e-6 else 0.0
     r_cam = config.radius_m if radius_m is None else radius_m
     radius = r_cam + forward_m
     offsets = sorted({round(a % 360.0, 6) for a in config.angles_deg})
-    steps = int(max_shift_deg // shift_step_deg) if obstacles else 0
+    steps = int(max_shift_deg // shift_step_deg) if obstacles or free is not None else 0
     shifts = [0.0] + [s * k * shift_step_deg for k in range(1, steps + 1) for s in (1, -1)]
     out = []
     for i, a_deg in enumerate(offsets):
         for sh in shifts:
             a = math.radians(a_deg + sh)
             x, y, th = _pose_at(obj_xy, theta0 + a, radius)
-            if blocked_by(x, y, obstacles, config) < 0:
+            if blocked_by(x, y, obstacles, config) < 0 and (free is None or free(x, y)):
                 out.append(Viewpoint(i, wrap_angle(a), x, y, th, r_cam))
                 break
         else:

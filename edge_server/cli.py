@@ -20,6 +20,7 @@ SUBCOMMANDS: list[tuple[str, str, str]] = [
     ("map", "edge_server.map.cli", "map import FILE / map export DIR: objects JSON, ROS PGM+YAML"),
     ("recognise", "edge_server.eval.recognise_cmd", "recognise one object's views as the daemon"),
     ("eval openset", "edge_server.eval.openset_cmd", "open-set confidence: unfamiliar objects"),
+    ("eval missions", "edge_server.eval.missions_cmd", "missions on generated rooms, per variant"),
     ("backup", "edge_server.backup_cmd", "online backup of the edge's SQLite files"),
     ("restore", "edge_server.restore_cmd", "restore them (refused while the daemon runs)"),
     ("replay", "edge_server.viz.replay_cmd", "an LCM log as a Rerun recording (.rrd)"),

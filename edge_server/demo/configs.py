@@ -41,6 +41,36 @@ rerun_path = "{out / "demo.rrd"}"
 """
 
 
+#: issue 18's mission variants: the agent's [viewpoints] / [mission] settings. baseline is pinned:
+#: the paper's 1.3 m, four views, the greedy nearest-next order; tour: the size-adaptive ranges,
+#: a shortest tour on the robot's grid and blocked viewpoints skipped from the grid; tour+active:
+#: and the edge's interim answers stop an object's views once they cannot change the decision.
+VARIANTS: dict[str, str] = {
+    "baseline": """[viewpoints]
+range_mode = "fixed"
+radius_m = 1.3
+[mission]
+order = "greedy"
+skip_blocked = false
+active = false
+""",
+    "tour": """[viewpoints]
+range_mode = "size"
+[mission]
+order = "tour"
+skip_blocked = true
+active = false
+""",
+    "tour+active": """[viewpoints]
+range_mode = "size"
+[mission]
+order = "tour"
+skip_blocked = true
+active = true
+""",
+}
+
+
 def agent_toml(
     lcm_url: str,
     serial: str,
@@ -50,7 +80,12 @@ def agent_toml(
     survey_points: Sequence[Sequence[float]],
     t_tol_ms: int,
     log_file: str = "",
+    explore: bool = False,
+    explore_budget_s: float = 900.0,
+    variant: str = "",
 ) -> str:
+    """The agent's config; `explore` adds frontier exploration (worlds without survey spots),
+    `variant` one of `VARIANTS` (empty: the agent's defaults)."""
     poses = ", ".join(
         f"[{x:.3f}, {y:.3f}, 0.0]" for x, y in (world_to_odom(p, start) for p in survey_points)
     )
@@ -75,4 +110,7 @@ poses = [{poses}]
 [link]
 t_tol_ms = {t_tol_ms}
 result_timeout_s = 60.0
-"""
+[explore]
+enabled = {"true" if explore else "false"}
+budget_s = {explore_budget_s}
+""" + VARIANTS.get(variant, "")

@@ -113,6 +113,7 @@ class Watch:
             # driving between viewpoints is not latency of the recogniser)
             "latency_ms": float(sum(stages.get(k, 0.0) for k in ("recognise", "gate", "public"))),
             "views": int(r.views_received),
+            "public_called": stages.get("public", 0.0) > 0.0,
         }  # fmt: skip
         self.results.append(row)
         print(
@@ -151,6 +152,21 @@ def main(argv: list[str] | None = None) -> int:
         help="public-cloud latency scale (0.05: CloudSight's 12.3 s mean -> 0.6 s)",
     )
     ap.add_argument("--t-tol-ms", type=int, default=3000)
+    ap.add_argument(
+        "--variant",
+        choices=sorted(configs.VARIANTS),
+        default="",
+        help="issue 18's mission variant (default: the agent's own defaults)",
+    )
+    ap.add_argument(
+        "--explore",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="frontier exploration: auto = when the world has no survey spots",
+    )
+    ap.add_argument(
+        "--explore-budget-s", type=float, default=900.0, help="robot seconds for exploring"
+    )
     ap.add_argument("--model-dir", type=Path, default=ROOT / "models" / "recognition")
     ap.add_argument("--timeout-s", type=float, default=900.0)
     ap.add_argument("--serve", action="store_true", help="leave the daemons running afterwards")
@@ -208,14 +224,22 @@ def main(argv: list[str] | None = None) -> int:
         page = f"http://127.0.0.1:{port}/"
         print(f"demo: edge daemon ready, live map at {page}", flush=True)
         watch = Watch(url)
+        explore = args.explore == "on" or (args.explore == "auto" and not truth["survey_points_m"])
         (out / "agent.toml").write_text(configs.agent_toml(
             url, ready["serial"], ready["camera"], args.time_scale, truth["start_pose"],
             truth["survey_points_m"], args.t_tol_ms, log_file=str(out / "agent.log"),
+            explore=explore, explore_budget_s=args.explore_budget_s, variant=args.variant,
         ))  # fmt: skip
         agent = procs.start("agent", [py, "-m", "agent.daemon", "--config",
                                       str(out / "agent.toml"), "--once"],
                             stderr_only=True)  # fmt: skip
-        print("demo: agent started: survey, then four views of every object found", flush=True)
+        print(
+            "demo: agent started: "
+            + ("survey and explore" if explore else "survey")
+            + ", then the views of every object found"
+            + (f" (variant {args.variant})" if args.variant else ""),
+            flush=True,
+        )
         try:
             code = agent.wait(timeout=args.timeout_s)
         except subprocess.TimeoutExpired:
@@ -238,6 +262,18 @@ def main(argv: list[str] | None = None) -> int:
               f"({len(watch.results)} results, {watch.views} views, {mission_s:.0f} s, "
               f"agent exit {code})")  # fmt: skip
         doc = summary_json(rows, summary) | {"mission_s": round(mission_s, 1), "agent_exit": code}
+        doc |= {
+            "variant": args.variant,
+            "explore": explore,
+            "time_scale": args.time_scale,
+            "world": ready["world"],
+            "results": watch.results,
+            "map_objects": [
+                {k: o.get(k) for k in ("label", "source", "xyz", "n_observations")} for o in objects
+            ],
+            "agent_mission": agent_mission_summary(out / "agent.log"),
+            "bumps": bumps(out / "robot.log"),
+        }
         (out / "summary.json").write_text(json.dumps(doc, indent=1))
         print(f"wrote {out / 'map.png'}, {out / 'map.json'}, {out / 'summary.json'}")
         finished = True
@@ -254,6 +290,30 @@ def main(argv: list[str] | None = None) -> int:
             hub.stop()
         if finished:
             write_exports(out)
+
+
+def agent_mission_summary(log: Path) -> dict[str, Any]:
+    """The agent's last "mission summary: {json}" log line (robot seconds per phase, views,
+    counters); {} when there is none."""
+    found: dict[str, Any] = {}
+    if log.exists():
+        for line in log.read_text(errors="replace").splitlines():
+            _, sep, rest = line.partition("mission summary: ")
+            if sep:
+                try:
+                    found = json.loads(rest)
+                except json.JSONDecodeError:
+                    continue
+    return found
+
+
+def bumps(log: Path) -> int:
+    """Times the emulated bumper was pressed by touching the world (the robot's log)."""
+    if not log.exists():
+        return 0
+    return sum(
+        "emulated robot: bumper" in line for line in log.read_text(errors="replace").splitlines()
+    )
 
 
 def write_exports(out: Path) -> None:

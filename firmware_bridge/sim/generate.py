@@ -16,8 +16,9 @@ One seed, one room, on any machine (numpy's PCG64 seeded by the seed; meshes are
   (edge_server/eval/openset_universe.py) is not touched — its teddy/bunny are built by its own
   instance rule and nothing is tuned on mission worlds); "other" distractors (random_urdfs
   924-929, held out by the mission cloud, never rendered by the simulator's training);
-  mix ≈ 60 % known, 20 % unfamiliar, 20 % other; up to 3 per table (a table top keeps 0.05 m
-  margins), the rest on the floor;
+  mix ≈ 60 % known, 20 % unfamiliar, 20 % other; up to 3 per low table (coffee and side
+  tables, ≤ 0.5 m: the robot's camera, 1.1 m high and 40° down, sees a 0.72 m desk top only
+  nearer than its 1.0 m pass-through) with 0.05 m margins, the rest on the floor;
 - **clearance**: a floor object keeps a gap (footprint edge to wall, table, block or another
   object's footprint) ≥ 0.6 m, except `tight` ones (marked by a comment in the file): 20 % of all
   objects (rounded) stand 0.15-0.4 m from the nearest wall, block, table or floor object (placed
@@ -60,6 +61,9 @@ CLEAR_M = 0.6  # the ordinary gap of a floor object (a 0.34 m robot passes)
 TIGHT_M = (0.15, 0.4)
 TIGHT_SHARE = 0.2
 ROOM_SIDE_M = (5.0, 9.0)
+#: objects go on tables at most this high: the paper's camera (1.1 m, 40° down) sees a 0.72 m
+#: desk top only nearer than its 1.0 m pass-through (docs/simulation.md)
+LOW_TABLE_M = 0.5
 
 
 @dataclass(frozen=True)
@@ -194,8 +198,9 @@ def _try(seed: int, attempt: int) -> str | None:
     on: list[int] = []  # -1 floor, else the table's rect index
     for _ in picks:
         t = -1
-        if tables and rng.random() < 0.25:
-            k = int(rng.integers(len(tables)))
+        low = [k for k, (_, th) in enumerate(tables) if th <= LOW_TABLE_M]
+        if low and rng.random() < 0.25:
+            k = int(rng.choice(low))
             if per_table.get(k, 0) < 3:
                 t = k
                 per_table[k] = per_table.get(k, 0) + 1

@@ -99,9 +99,10 @@ def test_layout_constraints(seed: int, tmp_path: Path) -> None:
             assert g >= gen.CLEAR_M - 1e-3, (oid, g)
         else:
             assert g >= gen.TIGHT_M[0] - 1e-3, (oid, g)
-    for p in w.objects:  # objects on tables lie on their table top
+    for p in w.objects:  # objects on tables lie on their (low) table top
         if p.on != "floor":
             t = next(t for t in w.tables if t.name == p.on)
+            assert t.height <= gen.LOW_TABLE_M
             (rx, ry, sl, sd) = next(q for q in rects if q[:2] == (t.x, t.y))
             assert abs(p.x - rx) < sl / 2 and abs(p.y - ry) < sd / 2
     # the start pose is free: the emulated bumper is not pressed there
