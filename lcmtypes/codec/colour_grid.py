@@ -177,10 +177,15 @@ def _residuals(
 
 
 def _fit_alpha(guide: list[IntArr], res: list[tuple[IntArr, IntArr]]) -> int:
-    x = np.concatenate(guide).astype(np.float64)
-    y = np.concatenate([r for _, r in res]).astype(np.float64)
-    den = float(x @ x)
-    a = 0.0 if den == 0 else float(x @ y) / den
+    """Least-squares factor of `res` on `guide`, in 1/2**ALPHA_SHIFT steps. The dot products are
+    int64 (exact: |residuals| < 2**8, so < 2**38 for 4 M pixels — the float64 products they
+    replace were exact too, so streams are unchanged); a float64 `@` went to BLAS, whose
+    threads woke up for every call (on a loaded 2-core machine ~5 ms an encode in thread
+    time, unless OPENBLAS_NUM_THREADS=1, which the robot's daemon does not set)."""
+    x = np.concatenate(guide).astype(np.int64)
+    y = np.concatenate([r for _, r in res]).astype(np.int64)
+    den = int(np.dot(x, x))
+    a = 0.0 if den == 0 else int(np.dot(x, y)) / den
     return int(np.clip(round(a * (1 << ALPHA_SHIFT)), -ALPHA_MAX + 1, ALPHA_MAX - 1))
 
 

@@ -18,6 +18,7 @@ alphabets learn faster (and the decoder's CDF search is shorter).
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 from collections.abc import Callable
 from typing import Any
@@ -86,17 +87,23 @@ class AdaptiveModel:
     ) -> npt.NDArray[np.float64]:
         """Probabilities (unnormalised) for the next chunk of a context with `batch` symbols
         in this batch, whose `counts` sum to `total`."""
-        if (
-            self.smoother is not None
-            and total < self.smooth_below
-            and batch <= self.smooth_max_batch
-        ):
+        if self.smoothing(total, batch):
+            assert self.smoother is not None
             if not self.smooth_once:
                 return counts + self.smoother(counts, total)
             if self._extra is None:
                 self._extra = self.smoother(counts, total)
             return counts + self._extra
         return counts
+
+    def smoothing(self, total: float, batch: int) -> bool:
+        """Whether `probabilities` adds the smoother's pseudo-counts (a young context); false
+        from some chunk on within a batch, as `total` only grows."""
+        return (
+            self.smoother is not None
+            and total < self.smooth_below
+            and batch <= self.smooth_max_batch
+        )
 
     def start_context(self) -> None:
         """A new (context, batch) begins: a `smooth_once` smoother is evaluated afresh."""
@@ -253,6 +260,12 @@ def _chunks_big(n: int, first: int) -> tuple[tuple[int, int], ...]:
     return tuple(out)
 
 
+@functools.lru_cache(maxsize=4096)
+def _chunk_lens(n: int, total: float) -> tuple[int, ...]:
+    """The chunk lengths of `_chunks_from(n, total)`."""
+    return tuple(b - a for a, b in _chunks_from(n, total))
+
+
 def _group(contexts: npt.NDArray[Any], n_contexts: int) -> tuple[npt.NDArray[np.intp], Any]:
     # small unsigned keys make numpy's stable sort a radix sort (several times faster)
     key = contexts.astype(np.uint8 if n_contexts <= 256 else np.uint16)
@@ -267,27 +280,67 @@ def encode(
     contexts: npt.NDArray[Any],
     model: AdaptiveModel,
 ) -> None:
-    """Append `symbols` (ints in 0..alphabet-1) coded under `contexts` to range encoder `enc`."""
+    """Append `symbols` (ints in 0..alphabet-1) coded under `contexts` to range encoder `enc`.
+
+    All contexts and chunks at once (the decoder goes chunk by chunk, `decode`): one 2-D
+    `bincount` gives every chunk's histogram, and the counts before chunk j of a context are
+    its carried counts plus a cumulative sum over j, taken for all contexts together along the
+    chunk axis (contexts with fewer chunks add zeros) — the same sequential float additions as
+    one update per chunk, so the tables are bit-identical to the decoder's. Only the young
+    chunks that get a smoother's pseudo-counts are visited one by one; then one
+    `encode_chunks` call takes every chunk of every context, in decode order."""
     if symbols.shape[0] == 0:
         return
+    alpha = model.alphabet
     order, per_ctx = _group(contexts, model.counts.shape[0])
     grouped = symbols[order].astype(np.intp)
-    start = 0
-    for ctx in np.flatnonzero(per_ctx):
-        n = int(per_ctx[ctx])
-        seg = grouped[start : start + n]
-        start += n
-        c = int(ctx)
-        counts = model.counts[c].copy()
-        total = model.totals[c]
-        model.start_context()
-        for a, b in _chunks_from(n, total):
-            part = seg[a:b]
-            probs = model.probabilities(counts, total, n)
-            enc.encode(part, probs)
-            counts += np.bincount(part, minlength=model.alphabet)
-            total += b - a
-        model._carry(c, counts, total)
+    if int(grouped.min()) < 0 or int(grouped.max()) >= alpha:
+        raise CodecError(f"symbol outside its alphabet of {alpha}")
+    ctxs = np.flatnonzero(per_ctx)
+    ctx_list = ctxs.tolist()
+    ns = per_ctx[ctxs].tolist()
+    tot0 = [model.totals[c] for c in ctx_list]
+    layouts = [_chunk_lens(n, t) for n, t in zip(ns, tot0, strict=True)]
+    ks = np.array([len(lo) for lo in layouts], np.int64)
+    all_lens = tuple(itertools.chain.from_iterable(layouts))  # context-major = decode order
+    m, n_chunks, max_k = len(ctx_list), len(all_lens), int(ks.max())
+    lens = np.array(all_lens, np.int64)
+    ii = np.repeat(np.arange(m), ks)  # chunk -> its context's position
+    jj = np.arange(n_chunks) - np.repeat(np.cumsum(ks) - ks, ks)  # chunk -> index in context
+    bins = np.repeat(np.arange(0, n_chunks * alpha, alpha), lens)
+    bins += grouped
+    cum = np.zeros((max_k + 1, m, alpha), np.float64)
+    cum[0] = model.counts[ctxs]
+    cum[jj + 1, ii] = np.bincount(bins, minlength=n_chunks * alpha).reshape(n_chunks, alpha)
+    np.cumsum(cum, axis=0, out=cum)
+    tot = np.zeros((max_k + 1, m), np.float64)
+    tot[0] = tot0
+    tot[jj + 1, ii] = lens
+    np.cumsum(tot, axis=0, out=tot)
+    smoother, below = model.smoother, model.smooth_below
+    if smoother is not None:  # young contexts: the smoother's pseudo-counts (`probabilities`)
+        young = np.flatnonzero(tot[0] < below).tolist()
+        tots = tot.T.tolist()
+        for i in young:
+            if ns[i] > model.smooth_max_batch:
+                continue
+            rows, extra = cum[:, i], None
+            for j, t in enumerate(tots[i][: int(ks[i])]):
+                if not t < below:
+                    break
+                if extra is None or not model.smooth_once:
+                    extra = smoother(rows[j], t)
+                rows[j] += extra
+    enc.encode_chunks(grouped, cum[jj, ii], all_lens)
+    last = np.arange(m)
+    counts, totals = cum[ks, last], tot[ks, last]
+    cap = model.carry_cap
+    over = totals > cap
+    if over.any():
+        counts[over] *= (cap / totals[over])[:, None]
+    model.counts[ctxs] = counts
+    for c, t, o in zip(ctx_list, totals.tolist(), over.tolist(), strict=True):
+        model.totals[c] = cap if o else t
 
 
 def decode(dec: Any, contexts: npt.NDArray[Any], model: AdaptiveModel) -> npt.NDArray[np.int32]:

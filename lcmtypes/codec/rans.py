@@ -50,7 +50,6 @@ LOW = 1 << 16  # states at symbol boundaries are in [LOW, LOW << 16)
 HIGH = LOW << 16
 LANE_BYTES = 48  # ≈ output bytes per lane (a lane wastes ≈ 0.5 byte: ~1 %)
 MAX_LANES = 2048
-BIG_CHUNK = 2048  # chunks this long look their tables up alone (`take`), shorter ones batched
 SMALL_DECODE = 12  # lane decodes of at most this many symbols run in plain Python
 MIN_LANES = 16  # below this, numpy rows (~4 µs each) are no faster than a Python loop
 MAX_ALPHABET = 4096
@@ -60,6 +59,7 @@ I64 = npt.NDArray[np.int64]
 F64 = npt.NDArray[np.float64]
 _MASK = np.int64(M - 1)
 _LOG2 = np.log2(np.maximum(np.arange(M + 1, dtype=np.float64), 1.0))  # for the size estimate
+_LOG2P = np.log2(np.maximum(np.arange(M + 1, dtype=np.float64), 1.0) / float(M))  # log2(f / M)
 
 
 def quantise(probs: F64) -> I64:
@@ -122,18 +122,33 @@ class Encoder:
     """Collects symbols (with their tables) in decode order; `finish` codes them all."""
 
     def __init__(self) -> None:
-        self._tables: list[tuple[int, F64, npt.NDArray[np.integer]]] = []  # (part, probs, syms)
-        self._bits: list[tuple[int, I64, I64]] = []  # (part, f, c)
-        self._lens: list[int] = []
-        self._quantised: dict[int, I64] = {}
+        # decode-order parts: (alphabet, probs (k, alphabet), symbols, k chunk lengths) for
+        # table chunks, (0, f, c, None) for raw bits
+        self._parts: list[tuple[int, Any, Any, tuple[int, ...] | None]] = []
+        self._n = 0
 
     def encode(self, symbols: npt.NDArray[np.integer], probs: F64) -> None:
         """Symbols 0..len(probs)-1 under the (unnormalised) probabilities `probs`; `symbols`
         must not be modified afterwards (`probs` is copied: callers update counts in place)."""
         if symbols.shape[0] == 0:
             return
-        self._tables.append((len(self._lens), np.array(probs, np.float64), symbols))
-        self._lens.append(symbols.shape[0])
+        p = np.array(probs, np.float64)
+        self.encode_chunks(symbols, p.reshape(1, -1), (symbols.shape[0],))
+
+    def encode_chunks(
+        self, symbols: npt.NDArray[np.integer], probs: F64, lens: tuple[int, ...]
+    ) -> None:
+        """Consecutive chunks of `symbols` (lengths `lens`, each ≥ 1, summing to the symbol
+        count), chunk j under the probabilities `probs[j]` — the same stream as one `encode`
+        call per chunk. Neither array may be modified afterwards (no copies are made)."""
+        if probs.ndim != 2 or probs.shape[0] != len(lens) or sum(lens) != symbols.shape[0]:
+            raise CodecError("encode_chunks: chunk lengths do not match symbols and tables")
+        if symbols.shape[0] == 0:
+            return
+        if int(symbols.min()) < 0 or int(symbols.max()) >= probs.shape[1]:
+            raise CodecError(f"symbol outside its alphabet of {probs.shape[1]}")
+        self._parts.append((probs.shape[1], probs, symbols, lens))
+        self._n += symbols.shape[0]
 
     def encode_bits(self, values: I64, nbits: I64) -> None:
         """Raw values, value i in nbits[i] ≤ RAW_BITS bits (uniform)."""
@@ -141,72 +156,79 @@ class Encoder:
             return
         shift = PROB_BITS - nbits.astype(np.int64)
         f = np.left_shift(1, shift).astype(np.int64)
-        self._bits.append((len(self._lens), f, values.astype(np.int64) << shift))
-        self._lens.append(values.shape[0])
+        self._parts.append((0, f, values.astype(np.int64) << shift, None))
+        self._n += values.shape[0]
 
-    def _per_symbol(self, size: int) -> tuple[F64, F64]:
+    def _per_symbol(self, size: int, quantised: dict[int, I64]) -> tuple[F64, F64]:
         """Each symbol's (f, c) in decode order, in arrays of `size` ≥ the symbol count
-        (float64, exact small integers), via one `take` per chunk and array."""
-        starts = np.zeros(len(self._lens) + 1, np.int64)
-        np.cumsum(self._lens, out=starts[1:])
+        (float64, exact small integers): every table (and raw field) goes into one flat array,
+        and one `take` per array looks all symbols up (their index: the chunk's table offset
+        repeated over the chunk, plus the symbol; `encode_chunks` checked the symbols)."""
+        flat_f: list[F64] = []
+        flat_c: list[F64] = []
+        base: dict[int, int] = {}
+        pos = 0
+        for a, fq in quantised.items():
+            base[a] = pos
+            flat_f.append(fq.astype(np.float64).ravel())
+            flat_c.append(_cum(fq)[:, :-1].astype(np.float64).ravel())
+            pos += fq.size
+        rows = dict.fromkeys(quantised, 0)
+        offs: list[int] = []  # per chunk: where its table starts in the flat arrays
+        clen: list[int] = []
+        syms: list[npt.NDArray[Any]] = []
+        for a, p, s, lens in self._parts:
+            if lens is None:  # raw bits: their own (f, c) values, looked up by position
+                n = p.shape[0]
+                flat_f.append(p.astype(np.float64))
+                flat_c.append(s.astype(np.float64))
+                offs.append(pos)
+                clen.append(n)
+                syms.append(np.arange(n))
+                pos += n
+                continue
+            r0, k = rows[a], len(lens)
+            rows[a] = r0 + k
+            start = base[a] + r0 * a
+            offs.extend(range(start, start + k * a, a))
+            clen.extend(lens)
+            syms.append(s)
+        allsym = np.concatenate(syms, dtype=np.int64, casting="same_kind")
+        idx = np.repeat(np.array(offs, np.int64), np.array(clen, np.int64))
+        idx += allsym
+        n = allsym.shape[0]
         out = [np.empty(size, np.float64) for _ in range(2)]
-        for part, f, c in self._bits:
-            lo, hi = int(starts[part]), int(starts[part + 1])
-            out[0][lo:hi] = f
-            out[1][lo:hi] = c
-        by_alpha: dict[int, list[tuple[int, npt.NDArray[np.integer]]]] = {}
-        for part, probs, syms in self._tables:
-            by_alpha.setdefault(probs.shape[0], []).append((part, syms))
-        for a, group in by_alpha.items():
-            fq = self._quantised[a]
-            tables = fq.astype(np.float64), _cum(fq)[:, :-1].astype(np.float64)
-            small = [k for k, (_, syms) in enumerate(group) if syms.shape[0] < BIG_CHUNK]
-            try:
-                for k, (part, syms) in enumerate(group):  # big chunks: one take each
-                    if syms.shape[0] >= BIG_CHUNK:
-                        lo, hi = int(starts[part]), int(starts[part + 1])
-                        for arr, table in zip(out, tables, strict=True):
-                            np.take(table[k], syms, out=arr[lo:hi])
-                if small:  # small chunks: one gather and one scatter for them all
-                    ks = np.array(small, np.int64)
-                    parts = np.array([group[k][0] for k in small], np.int64)
-                    lens = starts[parts + 1] - starts[parts]
-                    syms = np.concatenate([group[k][1] for k in small]).astype(np.int64)
-                    if syms.min() < 0 or syms.max() >= a:
-                        raise IndexError("symbol out of range")
-                    idx = np.repeat(ks * a, lens) + syms
-                    pos = np.arange(syms.shape[0]) + np.repeat(
-                        starts[parts] - (np.cumsum(lens) - lens), lens
-                    )
-                    for arr, table in zip(out, tables, strict=True):
-                        arr[pos] = table.ravel()[idx]
-            except IndexError as exc:
-                raise CodecError(f"symbol outside its alphabet of {a}") from exc
+        np.take(np.concatenate(flat_f), idx, out=out[0][:n])
+        np.take(np.concatenate(flat_c), idx, out=out[1][:n])
         return out[0], out[1]
 
     def finish(self) -> bytes:
         """The coded stream (b"" when nothing was coded)."""
-        if not self._lens:
+        if not self._n:
             return b""
         bits = 0.0
         by_alpha: dict[int, list[F64]] = {}
-        lens_by_alpha: dict[int, list[int]] = {}  # one pass (was a scan of all tables per alphabet)
-        for _, probs, syms in self._tables:
-            by_alpha.setdefault(probs.shape[0], []).append(probs)
-            lens_by_alpha.setdefault(probs.shape[0], []).append(syms.shape[0])
-        self._quantised = {a: quantise(np.stack(g)) for a, g in by_alpha.items()}
-        for a, fq in self._quantised.items():
+        lens_by_alpha: dict[int, list[int]] = {}
+        for a, probs, _, lens in self._parts:
+            if lens is not None:
+                by_alpha.setdefault(a, []).append(probs)
+                lens_by_alpha.setdefault(a, []).extend(lens)
+        quantised = {
+            a: quantise(g[0] if len(g) == 1 else np.concatenate(g)) for a, g in by_alpha.items()
+        }
+        for a, fq in quantised.items():
             p = fq / float(M)
-            lens = np.array(lens_by_alpha[a])
-            bits += float(-(p * np.log2(p)).sum(axis=1) @ lens)
-        for _, fb, _ in self._bits:
-            bits += float((PROB_BITS - _LOG2[fb]).sum())
-        n = int(sum(self._lens))
+            lens_a = np.array(lens_by_alpha[a])
+            bits += float(-(p * _LOG2P[fq]).sum(axis=1) @ lens_a)  # _LOG2P[fq] = log2(p)
+        for _a, fb, _, lens in self._parts:
+            if lens is None:
+                bits += float((PROB_BITS - _LOG2[fb]).sum())
+        n = self._n
         lanes = int(min(MAX_LANES, bits / (8 * LANE_BYTES)))
         if lanes < MIN_LANES:  # small stream: one scalar coder is faster and wastes nothing
             lanes = 0
-        f, c = self._per_symbol(n + lanes)
-        self._tables, self._bits, self._lens, self._quantised = [], [], [], {}
+        f, c = self._per_symbol(n + lanes, quantised)
+        self._parts, self._n = [], 0
         k = n
         if lanes:  # the tail: last symbols (decode order) worth ~16 bits per lane, coded first
             want, k = 16.0 * lanes + 24.0, min(n, 64 * lanes)
@@ -292,19 +314,56 @@ def _encode_scalar(f: F64, c: F64) -> tuple[int, list[int]]:
     return x, out
 
 
+INT_LANES = 256  # up to this many lanes, the int64 loop (fewer numpy calls a row) is faster
+
+
 def _encode_lanes(n: int, f: F64, c: F64, init: I64) -> tuple[I64, I64]:
     """All lanes in lock-step, last row first, over the first n symbols of f and c (arrays with
-    room for the padding row; overwritten there). float64 arithmetic: every value is
-    an integer below 2**48, and floor(x / f) of a correctly rounded quotient is exact for
-    x < 2**32, f < 2**16 (a non-integer quotient is ≥ 1/f from the next integer)."""
+    room for the padding row; overwritten there). Its cost is ~7–10 numpy calls a row, so a
+    low-entropy stream (few lanes, many rows) pays per row, not per symbol; few lanes go
+    through int64 arithmetic (7 calls a row), many through float64 (10 cheaper calls)."""
     lanes = init.shape[0]
-    x = init.astype(np.float64)
     if n == 0:
         return init.copy(), np.zeros(0, np.int64)
     rows = -(-n // lanes)
     end = rows * lanes  # identity symbols (f = M, c = 0) pad the last row
     f[n:end], c[n:end] = M, 0.0
-    ff, cc = f[:end].reshape(rows, lanes), c[:end].reshape(rows, lanes)
+    if lanes <= INT_LANES:
+        return _encode_lanes_int(f[:end].reshape(rows, lanes), c[:end].reshape(rows, lanes), init)
+    return _encode_lanes_float(f[:end].reshape(rows, lanes), c[:end].reshape(rows, lanes), init)
+
+
+def _encode_lanes_int(ff64: F64, cc64: F64, init: I64) -> tuple[I64, I64]:
+    """`_encode_lanes` in int64: hist[t] is the state entering row t (before it renormalises),
+    so the last add of a row writes the next row's entry and no copy is needed."""
+    rows, lanes = ff64.shape
+    ff, cc = ff64.astype(np.int64), cc64.astype(np.int64)
+    xm = ff << (32 - PROB_BITS)  # emit a word first when x ≥ f·2**17
+    gg = M - ff
+    hist = np.empty((rows + 1, lanes), np.int64)
+    hist[rows] = init
+    emit = np.empty((rows, lanes), np.bool_)
+    sh, y, q = (np.empty(lanes, np.int64) for _ in range(3))
+    ge, mul, rsh, fdiv, add = np.greater_equal, np.multiply, np.right_shift, np.floor_divide, np.add
+    hs, es, xms, fs, gs, cs = list(hist), list(emit), list(xm), list(ff), list(gg), list(cc)
+    for t in range(rows - 1, -1, -1):
+        x, m = hs[t + 1], es[t]
+        ge(x, xms[t], out=m)
+        mul(m, 16, out=sh)
+        rsh(x, sh, out=y)  # renormalise: x >> 16 where a word is emitted
+        fdiv(y, fs[t], out=q)
+        mul(q, gs[t], out=q)
+        add(y, q, out=y)  # x + floor(x/f)·(M − f) + c = floor(x/f)·M + x mod f + c
+        add(y, cs[t], out=hs[t])
+    return hist[0].copy(), hist[1:][emit] & 0xFFFF
+
+
+def _encode_lanes_float(ff: F64, cc: F64, init: I64) -> tuple[I64, I64]:
+    """`_encode_lanes` in float64: every value is an integer below 2**48, and floor(x / f) of a
+    correctly rounded quotient is exact for x < 2**32, f < 2**16 (a non-integer quotient is
+    ≥ 1/f from the next integer)."""
+    rows, lanes = ff.shape
+    x = init.astype(np.float64)
     xm = ff * float(1 << (32 - PROB_BITS))  # emit a word first when x ≥ f·2**17
     gg = M - ff
     hist = np.empty((rows, lanes), np.float64)

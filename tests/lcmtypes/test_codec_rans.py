@@ -17,6 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lcmtypes.codec import CodecError, UnknownVersionError, decode, encode, encode_organized, rans
+from lcmtypes.codec.entropy import AdaptiveModel
 from lcmtypes.codec.header import HEADER_BYTES
 
 Calls = list[tuple[str, np.ndarray, np.ndarray]]
@@ -175,3 +176,116 @@ def test_encoding_is_deterministic_for_a_fixed_input() -> None:
 
 
 GOLDEN = ["1f3b7df94148aa19", "f5b2bf6f82677258"]  # codec version 3, x86_64 (numpy 2.4)
+
+
+def _reference_encode(
+    enc: rans.Encoder, symbols: np.ndarray, contexts: np.ndarray, model: AdaptiveModel
+) -> None:
+    """`entropy.encode` as it was before it batched all chunks (one table and one counts update
+    per chunk, `AdaptiveModel.probabilities`), the decoder's own order of operations."""
+    from lcmtypes.codec import entropy
+
+    order, per_ctx = entropy._group(contexts, model.counts.shape[0])
+    grouped = symbols[order].astype(np.intp)
+    start = 0
+    for ctx in np.flatnonzero(per_ctx):
+        n = int(per_ctx[ctx])
+        seg = grouped[start : start + n]
+        start += n
+        c = int(ctx)
+        counts, total = model.counts[c].copy(), model.totals[c]
+        model.start_context()
+        for a, b in entropy._chunks_from(n, total):
+            enc.encode(seg[a:b], model.probabilities(counts, total, n))
+            counts += np.bincount(seg[a:b], minlength=model.alphabet)
+            total += b - a
+        model._carry(c, counts, total)
+
+
+def _models() -> list[AdaptiveModel]:
+    from lcmtypes.codec import colour_grid, entropy, octree
+
+    return [
+        entropy.AdaptiveModel(7, 12),
+        entropy.AdaptiveModel(5, 16, smoother=entropy.zigzag_laplace(16), smooth_below=300.0),
+        entropy.AdaptiveModel(
+            3,
+            9,
+            smoother=entropy.geometric(9),
+            smooth_below=80.0,
+            smooth_max_batch=40,
+            carry_cap=64.0,
+        ),
+        colour_grid.colour_models(256)[0],
+        octree.occupancy_model(),  # smooth_once, smooth_max_batch
+    ]
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31))
+def test_batched_entropy_encode_is_the_per_chunk_stream(seed: int) -> None:
+    """`entropy.encode` codes all contexts' chunks at once (cumulative counts over a chunk
+    axis, smoothers only on young chunks): the stream must be byte-identical to coding chunk
+    by chunk, over several batches (carried counts, carry caps, smoothers, smooth_once), or
+    the decoder — which goes chunk by chunk — would read other tables."""
+    import copy
+
+    from lcmtypes.codec import entropy
+
+    rng = np.random.default_rng(seed)
+    for model in _models():
+        mine, ref = copy.deepcopy(model), copy.deepcopy(model)
+        e1, e2 = rans.Encoder(), rans.Encoder()
+        n_ctx, a = mine.counts.shape
+        for _ in range(3):  # batches: the counts carry
+            n = int(rng.choice([0, 1, 5, 60, 700, 5000]))
+            ctx = rng.integers(0, n_ctx, n) if rng.random() < 0.7 else np.zeros(n, np.int64)
+            sym = np.minimum(rng.geometric(0.3, n) - 1, a - 1)
+            entropy.encode(e1, sym, ctx, mine)
+            _reference_encode(e2, sym, ctx, ref)
+            assert np.array_equal(mine.counts, ref.counts) and mine.totals == ref.totals
+        assert np.array_equal(*(_tables(e) for e in (e1, e2)))  # bit for bit, not just close
+        assert e1.finish() == e2.finish()
+
+
+def _tables(enc: rans.Encoder) -> np.ndarray:
+    rows = [p for a, p, _, lens in enc._parts if lens is not None]
+    return np.concatenate(rows) if rows else np.zeros((0, 0))
+
+
+def test_encode_chunks_is_one_encode_per_chunk_and_checks_symbols() -> None:
+    rng = np.random.default_rng(4)
+    probs = rng.random((4, 10)) + 0.01
+    lens = (3, 1, 50, 7)
+    syms = rng.integers(0, 10, sum(lens))
+    one, many = rans.Encoder(), rans.Encoder()
+    one.encode_chunks(syms, probs, lens)
+    pos = 0
+    for p, n in zip(probs, lens, strict=True):
+        many.encode(syms[pos : pos + n], p)
+        pos += n
+    assert one.finish() == many.finish()
+    with pytest.raises(CodecError, match="alphabet of 10"):
+        rans.Encoder().encode_chunks(np.array([10]), probs[:1], (1,))
+    with pytest.raises(CodecError, match="chunk lengths"):
+        rans.Encoder().encode_chunks(syms, probs, (1, 2, 3, 4))
+
+
+@pytest.mark.parametrize("lanes", [16, 37, rans.INT_LANES, rans.INT_LANES + 1, 700])
+def test_int_and_float_lane_loops_agree(lanes: int) -> None:
+    """The two exact lane loops (int64 for few lanes, float64 for many) give the same states
+    and words, so the choice between them never changes a stream."""
+    rng = np.random.default_rng(lanes)
+    rows = 40
+    n = lanes * rows - 3
+    f = rng.integers(1, rans.M, n + lanes).astype(np.float64)
+    f[: n // 3] = rng.integers(rans.M - 40, rans.M, n // 3)  # near-certain symbols
+    c = np.floor(rng.random(n + lanes) * (rans.M - f + 1))
+    init = rans.LOW + rng.integers(0, 1 << 16, lanes)
+    end = rows * lanes
+    f[n:end], c[n:end] = rans.M, 0.0
+    shape = (rows, lanes)
+    a = rans._encode_lanes_int(f[:end].reshape(shape), c[:end].reshape(shape), init)
+    b = rans._encode_lanes_float(f[:end].reshape(shape), c[:end].reshape(shape), init)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    assert a[1].shape[0] > 0
