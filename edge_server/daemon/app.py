@@ -32,6 +32,7 @@ from edge_server.map.service import MapService
 from edge_server.recognition import ModelCard
 from edge_server.recognition.openset import Confidence
 from lcmtypes.aio import AsyncBridge
+from lcmtypes.codec import rans
 from lcmtypes.errors import WireError
 from lcmtypes.logs import setup_logging
 from lcmtypes.systemd import sd_notify as notify
@@ -129,6 +130,11 @@ def make_app(cfg: EdgeConfig) -> web.Application:
                            grid_every_s=cfg.viz.grid_every_s)  # fmt: skip
             service.viz = LiveViz(rec, state["map"])
             log.info("recording to %s (Rerun)", cfg.viz.rerun_path)
+        # the codec decoder's numba kernels: compiled here on a fresh machine (1.5-3.5 s, then
+        # cached on disk for the workers) rather than in the first view's decode
+        took = await asyncio.get_running_loop().run_in_executor(None, rans.warm_up_kernels)
+        if took is not None:
+            log.info("codec decode kernels ready in %.2f s", took)
         bridge = AsyncBridge(bus)
         bridge.start()
         service.start()

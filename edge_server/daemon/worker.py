@@ -26,6 +26,7 @@ from edge_server.errors import EdgeError
 from edge_server.map.localisation import CameraModel, Pose2D, localise_box
 from edge_server.recognition import Recognizer, ViewAnswer
 from lcmtypes import codec, images
+from lcmtypes.codec import rans
 from lcmtypes.errors import CodecError, PayloadError
 
 log = logging.getLogger(__name__)
@@ -73,6 +74,9 @@ def init(model_dir: str, detector_dir: str = "", nice: int = 0) -> None:
         except OSError as exc:  # never fatal: only the priority is lost
             log.warning("worker: cannot lower priority by %d: %s", nice, exc)
     _recognizer = Recognizer.from_model_dir(Path(model_dir))
+    # compile or load every numba kernel and the ONNX session now, not in the first view
+    rans.warm_up_kernels()
+    _recognizer.warm_up()
     if detector_dir:
         from edge_server.detection import Detector
 

@@ -677,6 +677,34 @@ def numba_kernels() -> ModuleType | None:
     return _rans_numba
 
 
+def warm_up_kernels() -> float | None:
+    """Compile (the first time on a machine, ~1.5–3.5 s) or load from numba's cache (~0.03 s)
+    the decoder's numba kernels, by decoding one small stream that reaches all three: chunks
+    inside the lanes and inside the tail (`decode_table`), a chunk across both
+    (`decode_lanes`), raw bits (`decode_bits`) — so that the first real decode compiles
+    nothing. The edge daemon calls it before READY=1 and each recognition worker at start.
+    Returns the seconds taken, or None where numba is not importable (the robot)."""
+    import time
+
+    if numba_kernels() is None:
+        return None
+    t = time.perf_counter()
+    rng = np.random.default_rng(0)
+    p = rng.random(16) + 0.05
+    s = rng.choice(16, 6000, p=p / p.sum())
+    w = np.full(40, 3, np.int64)
+    enc = Encoder()
+    for part in (s[:3000], s[3000:5990], s[5990:]):
+        enc.encode(part, p)
+    enc.encode_bits(np.arange(40) % 8, w)
+    dec = Decoder(enc.finish(), kernel=True)
+    got = [dec.decode(p, 3000), dec.decode(p, 2990), dec.decode(p, 10), dec.decode_bits(w)]
+    dec.finish()
+    if not (np.concatenate(got[:3]) == s).all():  # pragma: no cover - a broken kernel build
+        raise CodecError("rANS kernel warm-up decoded other symbols than it coded")
+    return time.perf_counter() - t
+
+
 def _read_varint(b: bytes, pos: int, what: str) -> tuple[int, int]:
     v, shift = 0, 0
     while True:

@@ -134,3 +134,33 @@ def test_decoder_falls_back_to_numpy_when_numba_is_missing() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok"
+
+
+def test_warm_up_leaves_nothing_to_compile_for_real_payloads() -> None:
+    """`rans.warm_up_kernels` (the edge daemon runs it before READY=1, each worker at start)
+    reaches every kernel: in a fresh interpreter, decoding organized and octree payloads after
+    it adds no compiled signature (nothing is compiled or loaded in the first view)."""
+    code = textwrap.dedent(
+        """
+        from types import SimpleNamespace
+        import numpy as np
+        from lcmtypes.codec import decode, encode, encode_organized, rans
+        from lcmtypes.codec.synthetic import back_project, render
+        k = rans.numba_kernels()
+        names = ("decode_bits", "decode_lanes", "decode_table")
+        count = lambda: [len(getattr(k, n).signatures) for n in names]
+        assert count() == [0, 0, 0], count()
+        assert rans.warm_up_kernels() is not None
+        after = count()
+        assert min(after) >= 1, after
+        fr = render(0)
+        intr = SimpleNamespace(fx=fr.fx, fy=fr.fy, cx=fr.cx, cy=fr.cy)
+        decode(encode_organized(fr.depth, fr.color, intrinsics=intr, max_error=1e-3))
+        pts, valid = back_project(fr.depth, fr.fx, fr.fy, fr.cx, fr.cy)
+        decode(encode(pts[:30000], fr.color[valid][:30000], resolution=2e-3))
+        assert count() == after, (after, count())
+        print("ok")
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
