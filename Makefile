@@ -59,11 +59,14 @@ lcm-jar: setup
 lcm-spy: lcm-jar
 	$(PY) -m lcmtypes.spy run
 
+# make demo WORLD=path/to/room.toml MODEL=models/mine (both optional; docs/byo.md)
+DEMO_ARGS = $(if $(WORLD),--world $(WORLD)) $(if $(MODEL),--model-dir $(MODEL))
+
 demo: setup
-	$(PY) -m edge_server.demo
+	$(PY) -m edge_server.demo $(DEMO_ARGS)
 
 demo-serve: setup
-	$(PY) -m edge_server.demo --serve
+	$(PY) -m edge_server.demo --serve $(DEMO_ARGS)
 
 bench: setup
 	$(PY) bench/run_all.py

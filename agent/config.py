@@ -427,6 +427,9 @@ class AgentSection:
         capture, a finished motion, a link wait) for this long.
     log_file: also log to this file ("" = stderr only); log_max_bytes: rotate it at this size
         keeping log_backups old files (0 = never here: reopened when logrotate moves it).
+    record_lcm: record every message the robot's bus carries during its missions into this LCM
+        log (lcm-logger's format; "" = off); an existing file gets a numbered sibling. Teach a
+        class from it with `robocloud label LOG --request ID --as LABEL` (docs/byo.md).
     """
 
     robot_id: str = "robot0"
@@ -437,6 +440,7 @@ class AgentSection:
     log_file: str = ""
     log_max_bytes: int = 10 * 1024 * 1024
     log_backups: int = 5
+    record_lcm: str = ""
 
     def __post_init__(self) -> None:
         _check(bool(self.robot_id), "agent.robot_id", "must not be empty")

@@ -191,6 +191,14 @@ def run_daemon(cfg: AgentConfig, *, once: bool = False) -> int:
         base.close()
         bus.close()
         return 1
+    recording = None
+    if cfg.agent.record_lcm:
+        from lcmtypes.record import record
+
+        try:
+            recording = record(bus, cfg.agent.record_lcm)
+        except (OSError, ValueError) as exc:  # the mission runs; what was asked is said
+            log.error("agent.record_lcm %s: cannot record: %s", cfg.agent.record_lcm, exc)
     daemon = Daemon(cfg, base, camera, bus, once=once)
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
@@ -201,6 +209,9 @@ def run_daemon(cfg: AgentConfig, *, once: bool = False) -> int:
     try:
         return daemon.serve()
     finally:
+        if recording is not None:
+            recording.close()
+            log.info("LCM recording %s: %d messages", recording.path, recording.events)
         camera.close()
         base.close()
         bus.close()

@@ -13,6 +13,8 @@ import sys
 SUBCOMMANDS: list[tuple[str, str, str]] = [
     ("cloud-sim", "edge_server.cloud.simulator.cli", "run the local public-cloud simulator"),
     ("train", "edge_server.training.train_cmd", "build training views, fit and export recognisers"),
+    ("classes", "edge_server.training.classes_cmd", "what a model knows, how well, from where"),
+    ("label", "edge_server.training.label_cmd", "teach a class from a recorded mission's views"),
     ("eval", "edge_server.training.eval_cmd", "eval views: 3D recognisers; eval detection: 2D"),
     # two-word entries win over their first word: `robocloud eval detection ...`
     ("eval detection", "edge_server.detection.eval_detection", "evaluate the 2D detection path"),

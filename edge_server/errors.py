@@ -86,6 +86,10 @@ class ScanError(MapError):
     """A depth-derived scan is malformed (bad angles, ranges or sizes)."""
 
 
+class TrainingError(EdgeError):
+    """Bad input to `robocloud train --meshes` / `robocloud label` (one line per problem)."""
+
+
 class KnowledgeError(EdgeError):
     """The learned-knowledge store rejected an operation (bad label, unknown label, bad views)."""
 

@@ -83,6 +83,7 @@ def agent_toml(
     explore: bool = False,
     explore_budget_s: float = 900.0,
     variant: str = "",
+    record_lcm: str = "",
 ) -> str:
     """The agent's config; `explore` adds frontier exploration (worlds without survey spots),
     `variant` one of `VARIANTS` (empty: the agent's defaults)."""
@@ -96,6 +97,7 @@ repeat = false
 log_file = "{log_file}"
 log_max_bytes = 10485760
 log_backups = 3
+record_lcm = "{record_lcm}"
 [base]
 port = "{serial}"
 time_scale = {time_scale}

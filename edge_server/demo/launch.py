@@ -144,6 +144,9 @@ def main(argv: list[str] | None = None) -> int:
         help="a generated room (firmware_bridge.sim.generate; written to OUT/world-SEED.toml) "
         "instead of --world; it has no survey spots, so the agent explores",
     )
+    ap.add_argument("--record", action="store_true",
+                    help="the agent records its mission's LCM traffic into OUT/agent.lcmlog "
+                    "([agent] record_lcm; robocloud label)")  # fmt: skip
     ap.add_argument("--time-scale", type=float, default=4.0, help="emulated s per wall s")
     ap.add_argument(
         "--cloud-scale",
@@ -172,6 +175,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--serve", action="store_true", help="leave the daemons running afterwards")
     args = ap.parse_args(argv)
     out: Path = args.out.resolve()
+    if Path(args.world).is_file():  # the children run in the project root
+        args.world = str(Path(args.world).resolve())
     out.mkdir(parents=True, exist_ok=True)
     for stale in ("edge-map.sqlite", "edge-map.sqlite-wal", "edge-map.sqlite-shm", "edge.port",
                   "robot.json", "cloud-latency.sqlite", "camera.sock"):  # fmt: skip
@@ -229,6 +234,7 @@ def main(argv: list[str] | None = None) -> int:
             url, ready["serial"], ready["camera"], args.time_scale, truth["start_pose"],
             truth["survey_points_m"], args.t_tol_ms, log_file=str(out / "agent.log"),
             explore=explore, explore_budget_s=args.explore_budget_s, variant=args.variant,
+            record_lcm=str(out / "agent.lcmlog") if args.record else "",
         ))  # fmt: skip
         agent = procs.start("agent", [py, "-m", "agent.daemon", "--config",
                                       str(out / "agent.toml"), "--once"],
@@ -253,7 +259,8 @@ def main(argv: list[str] | None = None) -> int:
         (out / "map.json").write_text(json.dumps(body, indent=1))
         (out / "map.png").write_bytes(fetch(page + "map.png"))
         objects = [o for f in body.get("frames", []) for o in f.get("objects", [])]
-        rows, summary = score(truth, objects, watch.results)
+        card = json.loads((args.model_dir / "model_card.json").read_text())
+        rows, summary = score(truth, objects, watch.results, known_labels=card["classes"])
         print()
         print(table(rows))
         print()

@@ -50,9 +50,12 @@ def score(
     objects: Sequence[Mapping[str, Any]],
     results: Sequence[Mapping[str, Any]],
     match_m: float = 0.5,
+    known_labels: Sequence[str] | None = None,
 ) -> tuple[list[ObjectScore], dict[str, float]]:
     """Per true object: the map's label, source, position error, views, and the mission-only
-    label (majority of the mission cloud's own labels in the results near it)."""
+    label (majority of the mission cloud's own labels in the results near it). known_labels:
+    the model's classes (an object counts as known when its label is one; default: the world's
+    catalog kind)."""
     start = truth["start_pose"]
     rows = []
     for obj in truth["objects"]:
@@ -66,7 +69,9 @@ def score(
         rows.append(
             ObjectScore(
                 true_label=obj["label"],
-                known=obj.get("kind", "known") == "known",
+                known=(obj["label"] in known_labels)
+                if known_labels is not None
+                else obj.get("kind", "known") == "known",
                 map_label=str(inst["label"]) if inst else "(not on map)",
                 source=str(inst["source"]) if inst else "-",
                 position_error_m=round(err, 3) if err is not None else None,

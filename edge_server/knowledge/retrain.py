@@ -39,6 +39,7 @@ import numpy as np
 
 from edge_server.errors import KnowledgeError, ModelError
 from edge_server.knowledge.learner import KnowledgeBase
+from edge_server.knowledge.swap import fsync_dir, fsync_tree, point_symlink
 from edge_server.recognition.matcher import ViewMatcher, set_stats
 from edge_server.recognition.onnx_voter import OnnxVoter, voter_features
 from edge_server.recognition.recognizer import Recognizer
@@ -280,9 +281,9 @@ class Retrainer:
             }  # fmt: skip
             final = self.root / (f"m{number:04d}" if swap else f"rejected-m{number:04d}")
             shutil.rmtree(final, ignore_errors=True)
-            _fsync_tree(tmp)
+            fsync_tree(tmp)
             os.rename(tmp, final)
-            _fsync_dir(self.root)
+            fsync_dir(self.root)
             report["path"] = str(final)
             self._fitted_n, self._last_fit = n_ex, time.monotonic()
             if not swap:
@@ -299,12 +300,7 @@ class Retrainer:
 
     def _point_current(self, target: Path) -> None:
         """Atomically repoint `root/current` and load the model in memory."""
-        link, tmp = self.root / "current", self.root / ".current.tmp"
-        if tmp.is_symlink() or tmp.exists():
-            tmp.unlink()
-        os.symlink(os.path.abspath(target), tmp)
-        os.replace(tmp, link)
-        _fsync_dir(self.root)
+        point_symlink(self.root / "current", target)
         self.current = Recognizer.from_model_dir(target)
         self.current_dir = target
 
@@ -386,21 +382,6 @@ class Retrainer:
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _fsync_tree(path: Path) -> None:
-    for p in path.iterdir():
-        with open(p, "rb") as fh:
-            os.fsync(fh.fileno())
-    _fsync_dir(path)
 
 
 _ARRAYS = ("esf", "std", "cent", "y", "ho_esf")

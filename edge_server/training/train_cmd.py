@@ -1,6 +1,14 @@
 """`robocloud train`: build the training views (if needed), fit the voter and the matcher, export.
 
     robocloud train [--data out/recognition_data] [--out models/recognition] [--rebuild]
+    robocloud train --meshes DIR --model-dir OUT [--units mm|cm|m] [--replace] [--views N]
+                    [--base models/recognition] [--knowledge EDGE.sqlite] [--cache DIR]
+    robocloud train --rollback --model-dir OUT
+
+With `--meshes` (docs/byo.md): one sub-folder per class of the user's meshes is added to a base
+model incrementally (edge_server/training/byo.py) — only those meshes are rendered (cached by
+content hash), the shipped classes come from the base's descriptor cache — and OUT, a symlink
+into OUT.versions/, is swapped atomically if the old classes' held-out accuracy holds.
 
 Hyper-parameters (SVC C, γ) and the matcher's rejection threshold R are chosen on a validation
 split by instance (a third of each class's training instances), then both are refitted on all
@@ -32,6 +40,35 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--views", type=int, default=80, help="training views per mesh")
     p.add_argument("--check-samples", type=int, default=240)
+    p.add_argument("--meshes", type=Path, help="a folder of class folders of meshes (docs/byo.md)")
+    p.add_argument("--model-dir", type=Path, help="--meshes/--rollback: the model link OUT")
+    p.add_argument("--base", type=Path, default=None,
+                   help="--meshes: the model to extend (default: OUT if it exists, else "
+                   "models/recognition)")  # fmt: skip
+    p.add_argument(
+        "--units",
+        choices=("mm", "cm", "m"),
+        default=None,
+        help="--meshes: the files' unit (default: per class.toml, else detected)",
+    )
+    p.add_argument(
+        "--replace",
+        action="store_true",
+        help="--meshes: drop the base's classes (the background class stays)",
+    )
+    p.add_argument("--knowledge", type=Path, default=None,
+                   help="--meshes: the edge's knowledge store; learned exemplars of a folder's "
+                   "label are merged into the class")  # fmt: skip
+    p.add_argument("--cache", type=Path, default=None, help="--meshes: the view cache")
+    p.add_argument(
+        "--tolerance",
+        type=float,
+        default=0.01,
+        help="allowed drop of the old classes' held-out accuracy (0.01: one point)",
+    )
+    p.add_argument("--force", action="store_true", help="swap in even if the check fails")
+    p.add_argument("--rollback", action="store_true",
+                   help="point --model-dir at the previous version")  # fmt: skip
     p.add_argument(
         "--matcher-every",
         type=int,
@@ -89,7 +126,65 @@ def _choose(d: dict[str, np.ndarray], classes: tuple[str, ...]) -> dict[str, Any
     }
 
 
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def default_base(out: Path, base: Path | None) -> Path:
+    if base is not None:
+        return base
+    return out if out.is_symlink() else ROOT / "models" / "recognition"
+
+
+def run_meshes(args: argparse.Namespace) -> int:
+    """`--meshes` / `--rollback`: one line per problem on stderr, exit 2; a rejected candidate
+    exits 1."""
+    import sys
+
+    from edge_server.errors import EdgeError, TrainingError
+    from edge_server.training import byo, install
+    from edge_server.training.view_cache import DEFAULT_CACHE
+
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    if args.model_dir is None:
+        print("robocloud train: --meshes and --rollback need --model-dir OUT", file=sys.stderr)
+        return 2
+    out: Path = args.model_dir
+    try:
+        if args.rollback:
+            print(f"{out} -> {install.rollback(out)}")
+            return 0
+        base = default_base(out, args.base)
+        t0 = time.time()
+        sources = byo.sources_from_meshes(
+            args.meshes, args.cache or DEFAULT_CACHE, args.units, args.views, args.workers
+        )
+        if args.knowledge is not None:
+            sources += byo.sources_from_knowledge(
+                args.knowledge, {s.label for s in sources}, base.resolve()
+            )
+        report = byo.run(base.resolve(), out, sources, args.replace, args.tolerance,
+                         args.force, "robocloud train " + " ".join(sys.argv[2:]))  # fmt: skip
+    except TrainingError as exc:
+        for line in str(exc).splitlines():
+            print(f"robocloud train: {line}", file=sys.stderr)
+        return 1 if "rejected" in str(exc) else 2
+    except EdgeError as exc:
+        print(f"robocloud train: {exc}", file=sys.stderr)
+        return 2
+    old = report["old_classes_accuracy"]
+    print(f"{out} -> {report['path']} ({time.time() - t0:.0f} s): classes {report['classes']}")
+    print(f"old classes held-out accuracy {old['before']:.3f} -> {old['after']:.3f} "
+          f"({old['views']} views)")  # fmt: skip
+    for c, d in sorted(report["per_class"].items()):
+        if d.get("method", "").startswith("leave") or d.get("after") is None:
+            acc = "-" if d.get("after") is None else f"{d['after']:.3f}"
+            print(f"  {c}: held-out {acc} ({d['method']})")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.meshes is not None or args.rollback:
+        return run_meshes(args)
     from edge_server.recognition.onnx_voter import voter_features
     from edge_server.training import dataset
     from edge_server.training.evaluate import evaluate

@@ -29,10 +29,19 @@ from +x.
     yaw_deg = 30.0
     on = "floor"                   # or a table name
     label = "mug"                  # optional; defaults to the class
+    [[objects]]                    # a user's mesh instead of a catalog class
+    id = 2
+    mesh = "meshes/dumbbell.obj"   # relative to this world file (OBJ/PLY/STL/OFF/GLB/glTF)
+    label = "dumbbell"             # required with mesh: the true label
+    scale = 1.0                    # optional factor after units (default 1)
+    units = "mm"                   # optional: m | cm | mm (default: detected, user_mesh.py)
+    up = "y"                       # optional: the file's up axis (default z; glTF y)
+    position_m = [2.0, 1.0]
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import tomllib
@@ -83,6 +92,22 @@ class Placement:
     yaw_rad: float
     on: str
     label: str
+    mesh: str = ""  # absolute path of a user's mesh file ("" = the catalog class `cls`)
+    scale: float = 1.0
+    units: str | None = None
+    up: str | None = None
+
+    @property
+    def kind(self) -> str:
+        """The catalog class's kind, or "user" for a mesh file."""
+        return "user" if self.mesh else get_class(self.cls).kind
+
+
+@functools.lru_cache(maxsize=32)
+def _user_mesh(path: str, units: str | None, up: str | None, scale: float) -> Mesh:
+    from firmware_bridge.sim.user_mesh import load_user_mesh
+
+    return load_user_mesh(path, units, up, scale).mesh
 
 
 @dataclass(frozen=True)
@@ -108,7 +133,10 @@ class World:
 
     def object_mesh(self, p: Placement) -> Mesh:
         """The object's mesh in the world frame."""
-        m = get_class(p.cls).make(p.instance)
+        if p.mesh:
+            m = _user_mesh(p.mesh, p.units, p.up, p.scale)
+        else:
+            m = get_class(p.cls).make(p.instance)
         return m.transformed(pose_matrix(p.x, p.y, self.support_height(p.on), p.yaw_rad))
 
     def truth(self) -> list[dict[str, Any]]:
@@ -123,8 +151,9 @@ class World:
                     "id": p.id,
                     "label": p.label,
                     "class": p.cls,
-                    "kind": get_class(p.cls).kind,
-                    "known": get_class(p.cls).known,
+                    "kind": p.kind,
+                    "known": p.kind == "known",
+                    **({"mesh": p.mesh} if p.mesh else {}),
                     "instance": p.instance,
                     "position_m": [round(float(v), 4) for v in c],
                     "footprint_m": [p.x, p.y],
@@ -223,8 +252,38 @@ def _num(d: dict[str, Any], key: str, n: int, where: str) -> list[float]:
     return out
 
 
-def parse_world(doc: dict[str, Any], where: str = "world") -> World:
-    """Validate a parsed TOML/JSON document into a `World`."""
+def _mesh_object(o: dict[str, Any], ow: str, base_dir: Path | None) -> dict[str, Any]:
+    """The mesh-file fields of an object table (`mesh`, `label`, `scale`, `units`, `up`),
+    the file loaded once to check it (WorldFileError naming the object otherwise)."""
+    from firmware_bridge.sim.user_mesh import UNITS, UP_AXES, load_user_mesh
+
+    if "class" in o:
+        raise WorldFileError(f"{ow}: give either class or mesh, not both")
+    if not isinstance(o["mesh"], str) or not o["mesh"]:
+        raise WorldFileError(f"{ow}: mesh must be a file path")
+    if not isinstance(o.get("label"), str) or not o["label"]:
+        raise WorldFileError(f"{ow}: an object with a mesh needs its label")
+    path = Path(o["mesh"])
+    if not path.is_absolute():
+        path = (base_dir or Path.cwd()) / path
+    scale = o.get("scale", 1.0)
+    if isinstance(scale, bool) or not isinstance(scale, int | float) or not scale > 0:
+        raise WorldFileError(f"{ow}: scale must be a number > 0, got {scale!r}")
+    units, up = o.get("units"), o.get("up")
+    if units is not None and units not in UNITS:
+        raise WorldFileError(f"{ow}: units must be one of {sorted(UNITS)}, got {units!r}")
+    if up is not None and up not in UP_AXES:
+        raise WorldFileError(f"{ow}: up must be one of {UP_AXES}, got {up!r}")
+    try:
+        load_user_mesh(path, units, up, float(scale))
+    except WorldFileError as exc:
+        raise WorldFileError(f"{ow}: {exc}") from exc
+    return {"mesh": str(path.resolve()), "scale": float(scale), "units": units, "up": up}
+
+
+def parse_world(doc: dict[str, Any], where: str = "world", base_dir: Path | None = None) -> World:
+    """Validate a parsed TOML/JSON document into a `World`; relative mesh paths are resolved
+    against `base_dir` (the world file's folder)."""
     if not isinstance(doc, dict):
         raise WorldFileError(f"{where}: top level must be a table/object")
     try:
@@ -262,8 +321,13 @@ def parse_world(doc: dict[str, Any], where: str = "world") -> World:
             oid = o.get("id")
             if not isinstance(oid, int) or not 1 <= oid <= 2**31 - 1:
                 raise WorldFileError(f"{ow}: id must be an integer ≥ 1, got {oid!r}")
-            cls = str(o["class"])
-            get_class(cls)
+            extra: dict[str, Any] = {}
+            if "mesh" in o:
+                extra = _mesh_object(o, ow, base_dir)
+                cls = "mesh"
+            else:
+                cls = str(o["class"])
+                get_class(cls)
             inst = o.get("instance", 0)
             if not isinstance(inst, int) or inst < 0:
                 raise WorldFileError(f"{ow}: instance must be an integer ≥ 0, got {inst!r}")
@@ -271,7 +335,9 @@ def parse_world(doc: dict[str, Any], where: str = "world") -> World:
                 raise WorldFileError(f"{ow}: position ({ox}, {oy}) is outside the room")
             yaw = math.radians(float(o.get("yaw_deg", 0.0)))
             on = str(o.get("on", "floor"))
-            objs.append(Placement(oid, cls, inst, ox, oy, yaw, on, str(o.get("label", cls))))
+            objs.append(
+                Placement(oid, cls, inst, ox, oy, yaw, on, str(o.get("label", cls)), **extra)
+            )
     except KeyError as exc:
         raise WorldFileError(f"{where}: missing key {exc}") from exc
     except (TypeError, ValueError) as exc:
@@ -324,7 +390,7 @@ def load_world(path_or_name: str | Path) -> World:
         raise WorldFileError(f"{p}: not valid {p.suffix[1:] or 'toml'}: {exc}") from exc
     if not isinstance(doc, dict):
         raise WorldFileError(f"{p}: top level must be a table/object")
-    return parse_world(doc, where=str(p))
+    return parse_world(doc, where=str(p), base_dir=p.resolve().parent)
 
 
 def shipped_worlds() -> list[str]:
