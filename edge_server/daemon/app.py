@@ -23,7 +23,7 @@ from aiohttp import web
 from edge_server.cloud.config import CloudConfig
 from edge_server.cloud.service import open_phase_process
 from edge_server.daemon.config import EdgeConfig, load
-from edge_server.daemon.pool import SwappablePool
+from edge_server.daemon.pool import SwappablePool, make_pool
 from edge_server.daemon.service import EdgeService
 from edge_server.errors import ConfigError, EdgeError
 from edge_server.http.app import add_routes
@@ -66,7 +66,7 @@ def make_app(cfg: EdgeConfig) -> web.Application:
         state["map"].close()  # type: ignore[attr-defined]
 
     async def pool_ctx(app: web.Application) -> AsyncIterator[None]:
-        pool = SwappablePool(cfg.work)
+        pool = make_pool(cfg.work)
         state["pool"] = pool
         yield
         await pool.aclose()

@@ -4,7 +4,8 @@
     [http]   host, port, token_env, token_file, port_file
     [work]   model_dir, workers, queue_size, robot_queue_size, max_open_requests,
              robot_open_requests, view_timeout_s, heartbeat_s,
-             max_pool_rebuilds, pool_rebuild_backoff_s, max_view_bytes, max_t_tol_ms
+             max_pool_rebuilds, pool_rebuild_backoff_s, max_view_bytes, max_t_tol_ms,
+             backend, ray_address
     [map]    db_path, merge_radius_m, shared_frame, use_external_pose
     [learn]  enabled, db_path, guards, lookup, retrain (the knowledge loop)
     [log]    file, max_bytes, backups (lcmtypes/logs.py)
@@ -89,7 +90,11 @@ class WorkConfig:
     before recognition is declared down (/healthz "failed", no watchdog); pool_rebuild_backoff_s:
     the first rebuild's delay, doubled per consecutive failure. max_view_bytes: cloud + crop bytes
     of one view, larger views are refused on arrival (BAD_PAYLOAD, "too large"); max_t_tol_ms: the
-    most a request may let the edge wait for the public cloud (larger asks get this, counted)."""
+    most a request may let the edge wait for the public cloud (larger asks get this, counted).
+    backend: where recognition runs, "process" (a local process pool, the default) or "ray"
+    (`workers` actors on the Ray cluster at `ray_address`, e.g. "127.0.0.1:6379" when the edge
+    is a node of the cluster, or "ray://HEAD:10001"; needs the `scale` extra; docs/scale.md);
+    with "ray", `workers` must be set (>= 1: one actor per worker, one CPU each)."""
 
     model_dir: str = "models/recognition"
     detector_dir: str = ""
@@ -108,9 +113,15 @@ class WorkConfig:
     pool_rebuild_backoff_s: float = 0.5
     max_view_bytes: int = 4 * 1024 * 1024
     max_t_tol_ms: int = 10_000
+    backend: str = "process"
+    ray_address: str = ""
 
     def __post_init__(self) -> None:
         _check(self.workers >= 0, "work.workers", "must be >= 0")
+        _check(self.backend in ("process", "ray"), "work.backend", "must be 'process' or 'ray'")
+        if self.backend == "ray":
+            _check(bool(self.ray_address), "work.ray_address", "must be set with backend 'ray'")
+            _check(self.workers >= 1, "work.workers", "must be >= 1 with backend 'ray' (actors)")
         _check(self.max_pool_rebuilds >= 0, "work.max_pool_rebuilds", "must be >= 0")
         _check(
             0 <= self.pool_rebuild_backoff_s <= 60, "work.pool_rebuild_backoff_s", "must be 0..60 s"

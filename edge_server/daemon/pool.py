@@ -16,6 +16,11 @@ the broken pool are re-submitted once (a view that kills its worker twice fails 
 is down wait for the new pool. After `max_rebuilds` consecutive rebuilds that did not come up,
 the pool is `failed`: every task fails with `WorkerPoolError` at once, and the daemon reports
 "failed" on /healthz and stops feeding systemd's watchdog, so systemd restarts it.
+
+The same logic drives the Ray backend (`work.backend = "ray"`, edge_server/daemon/ray_pool.py):
+its inner executor is a set of Ray actors instead of a process pool, and a dead actor surfaces as
+`BrokenExecutor` just as a dead process does here, so swapping, rebuilding and failing behave
+alike.
 """
 
 from __future__ import annotations
@@ -26,8 +31,7 @@ import logging
 import multiprocessing
 import threading
 from collections.abc import Callable
-from concurrent.futures import Executor, Future, ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
+from concurrent.futures import BrokenExecutor, Executor, Future, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
@@ -61,7 +65,7 @@ class SwappablePool(Executor):
         self._work = work
         self.model_dir = model_dir or work.model_dir
         self._lock = threading.Lock()
-        self._pool: ProcessPoolExecutor | None = self._make(self.model_dir)
+        self._pool: Executor | None = self._make(self.model_dir)
         self._generation = 0  # bumped whenever _pool is retired (broken or swapped)
         self._pending: list[Callable[[], None]] = []  # tasks waiting for a rebuilt pool
         self._retiring: set[asyncio.Task[None]] = set()
@@ -73,7 +77,9 @@ class SwappablePool(Executor):
         self.state: State = "ready"
         self.last_error = ""
 
-    def _make(self, model_dir: str) -> ProcessPoolExecutor:
+    def _make(self, model_dir: str) -> Executor:
+        """A new inner executor on `model_dir` (a backend overrides this: edge_server/daemon/
+        ray_pool.py); a dead worker must surface as `BrokenExecutor` from it."""
         return ProcessPoolExecutor(
             max_workers=self._work.n_workers(),
             mp_context=multiprocessing.get_context("spawn"),
@@ -99,7 +105,7 @@ class SwappablePool(Executor):
                 return
         try:
             inner = pool.submit(call)
-        except BrokenProcessPool as exc:
+        except BrokenExecutor as exc:
             self._broken(gen, exc)
             self._attempt(outer, call, tries)  # waits for the rebuilt pool (same try)
             return
@@ -115,7 +121,7 @@ class SwappablePool(Executor):
             outer.cancel()
             return
         exc = inner.exception()
-        if isinstance(exc, BrokenProcessPool):
+        if isinstance(exc, BrokenExecutor):
             self._broken(gen, exc)
             if tries >= MAX_TASK_TRIES:
                 why = f"a recognition worker died on this task {tries} times"
@@ -171,12 +177,12 @@ class SwappablePool(Executor):
         self.rebuilds += 1
         try:
             probe = pool.submit(worker.ping)
-        except BrokenProcessPool as exc:
+        except BrokenExecutor as exc:
             self._install_failed(gen, pool, exc)
             return
         probe.add_done_callback(lambda f: self._probed(f, gen, pool))
 
-    def _probed(self, probe: Future[Any], gen: int, pool: ProcessPoolExecutor) -> None:
+    def _probed(self, probe: Future[Any], gen: int, pool: Executor) -> None:
         exc = probe.exception() if not probe.cancelled() else RuntimeError("probe cancelled")
         if exc is not None:
             self._install_failed(gen, pool, exc)
@@ -196,7 +202,7 @@ class SwappablePool(Executor):
         for run in pending:
             run()
 
-    def _install_failed(self, gen: int, pool: ProcessPoolExecutor, exc: BaseException) -> None:
+    def _install_failed(self, gen: int, pool: Executor, exc: BaseException) -> None:
         """A rebuilt pool did not come up: count it as another break of generation `gen`."""
         with self._lock:
             if gen != self._generation:
@@ -216,6 +222,9 @@ class SwappablePool(Executor):
         """Process ids of the current pool's live workers (tests, diagnostics)."""
         with self._lock:
             pool = self._pool
+        own = getattr(pool, "worker_pids", None)  # a backend that knows its workers' pids
+        if own is not None:
+            return [int(pid) for pid in own()]
         procs = getattr(pool, "_processes", None) or {}
         return [int(pid) for pid, p in dict(procs).items() if p.is_alive()]
 
@@ -271,3 +280,13 @@ class SwappablePool(Executor):
         await loop.run_in_executor(
             None, functools.partial(self.shutdown, wait=True, cancel_futures=True)
         )
+
+
+def make_pool(work: WorkConfig, model_dir: str | None = None) -> SwappablePool:
+    """The pool `work.backend` names: local processes (the default) or actors on a Ray cluster
+    (the optional `scale` extra, imported only here)."""
+    if work.backend == "ray":
+        from edge_server.daemon.ray_pool import RayPool
+
+        return RayPool(work, model_dir)
+    return SwappablePool(work, model_dir)

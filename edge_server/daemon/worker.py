@@ -66,8 +66,13 @@ def init(model_dir: str, detector_dir: str = "", nice: int = 0) -> None:
     """Process-pool initializer: load the models once per worker. nice: added to the worker's
     priority (0-19), so that on a busy edge the daemon's event loop, which answers the public
     cloud's deadlines, preempts its own recognition work (docs/cloud.md, deadline)."""
-    global _recognizer, _detector
     _die_with_parent()
+    load(model_dir, detector_dir, nice)
+
+
+def load(model_dir: str, detector_dir: str = "", nice: int = 0) -> None:
+    """Load the models into this process (a pool worker's `init`, a Ray actor's constructor)."""
+    global _recognizer, _detector
     if nice:
         try:
             os.nice(nice)

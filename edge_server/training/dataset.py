@@ -5,7 +5,8 @@ other/background class from pybullet's procedural `random_urdfs` and floor/wall 
 (`clutter_mesh`). The last `HELD_OUT` instances of each known class (and a disjoint set of
 other-class meshes) are held out; training meshes get ~80 views on a sphere band, held-out ones
 the 16 planar views of the evaluation. Work is spread over processes (one mesh per task) with a
-progress bar; the result is `train.npz`, `eval.npz` and `manifest.json` in the output folder.
+progress bar (or as Ray tasks on a cluster: `robocloud train --ray ADDRESS`); the result is
+`train.npz`, `eval.npz` and `manifest.json` in the output folder.
 """
 
 from __future__ import annotations
@@ -141,26 +142,39 @@ def _worker_init() -> None:
     os.environ["OMP_NUM_THREADS"] = "1"
 
 
-def build(
-    out: Path, workers: int = 2, views_per_mesh: int = 80, limit: int | None = None
-) -> dict[str, Any]:
-    """Build the data set into `out` (train.npz, eval.npz, manifest.json); returns the manifest."""
+def _run_local(jobs: list[Job], workers: int) -> list[dict[str, Any]]:
+    """One mesh per task on a spawn-context process pool of this machine."""
     import multiprocessing as mp
 
     from tqdm import tqdm
 
+    ctx = mp.get_context("spawn")  # Open3D and numba are not fork-friendly
+    with ctx.Pool(workers, initializer=_worker_init) as pool:
+        it = pool.imap_unordered(run_job, jobs)
+        return list(tqdm(it, total=len(jobs), desc="meshes", unit="mesh"))
+
+
+def build(
+    out: Path,
+    workers: int = 2,
+    views_per_mesh: int = 80,
+    limit: int | None = None,
+    ray_address: str | None = None,
+) -> dict[str, Any]:
+    """Build the data set into `out` (train.npz, eval.npz, manifest.json); returns the manifest.
+    ray_address: run the meshes as Ray tasks on that cluster (training/ray_jobs.py) instead of
+    `workers` local processes; the result is the same for the same plan (seeded per mesh)."""
     jobs = plan(views_per_mesh)
     if limit is not None:  # a quick smoke build: the first `limit` jobs of each split
         jobs = [j for s in ("train", "held_out") for j in [x for x in jobs if x.split == s][:limit]]
     classes = [*sorted({j.cls for j in jobs if j.cls != OTHER}), OTHER]
     t0 = time.time()
-    results: list[dict[str, Any]] = []
-    ctx = mp.get_context("spawn")  # Open3D and numba are not fork-friendly
-    with ctx.Pool(workers, initializer=_worker_init) as pool:
-        for r in tqdm(
-            pool.imap_unordered(run_job, jobs), total=len(jobs), desc="meshes", unit="mesh"
-        ):
-            results.append(r)
+    if ray_address:
+        from edge_server.training.ray_jobs import run_on_ray
+
+        results, workers = run_on_ray(jobs, ray_address)
+    else:
+        results = _run_local(jobs, workers)
     results.sort(key=lambda r: (r["job"].split, r["job"].cls, r["job"].instance))
     out.mkdir(parents=True, exist_ok=True)
     counts: dict[str, Any] = {}
@@ -203,6 +217,7 @@ def build(
         "min_points": MIN_POINTS,
         "seconds": round(time.time() - t0, 1),
         "workers": workers,
+        "executor": "ray" if ray_address else "processes",
         "versions": _versions(),
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")

@@ -1,6 +1,7 @@
 """`robocloud train`: build the training views (if needed), fit the voter and the matcher, export.
 
     robocloud train [--data out/recognition_data] [--out models/recognition] [--rebuild]
+                    [--ray ADDRESS]   # render the data set as Ray tasks on that cluster
     robocloud train --meshes DIR --model-dir OUT [--units mm|cm|m] [--replace] [--views N]
                     [--base models/recognition] [--knowledge EDGE.sqlite] [--cache DIR]
     robocloud train --rollback --model-dir OUT
@@ -38,6 +39,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("models/recognition"))
     p.add_argument("--rebuild", action="store_true", help="re-render the data set")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        default="",
+        help="build the data set with Ray tasks on the cluster at ADDRESS (host:port of its head, "
+        "or ray://host:10001) instead of --workers local processes; same data for the same plan "
+        "(needs the scale extra; docs/scale.md)",
+    )
     p.add_argument("--views", type=int, default=80, help="training views per mesh")
     p.add_argument("--check-samples", type=int, default=240)
     p.add_argument("--meshes", type=Path, help="a folder of class folders of meshes (docs/byo.md)")
@@ -184,6 +193,10 @@ def run_meshes(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     if args.meshes is not None or args.rollback:
+        if args.ray:  # never ignored silently
+            print("robocloud train: --ray builds the full data set; --meshes/--rollback run "
+                  "locally", file=sys.stderr)  # fmt: skip
+            return 2
         return run_meshes(args)
     from edge_server.recognition.onnx_voter import voter_features
     from edge_server.training import dataset
@@ -193,7 +206,13 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     t0 = time.time()
     if args.rebuild or not (args.data / "manifest.json").is_file():
-        dataset.build(args.data, workers=args.workers, views_per_mesh=args.views)
+        dataset.build(
+            args.data, workers=args.workers, views_per_mesh=args.views, ray_address=args.ray or None
+        )
+    elif args.ray:
+        log.info(
+            "--ray: the data set in %s exists, not rebuilt (--rebuild to rebuild it)", args.data
+        )
     manifest = json.loads((args.data / "manifest.json").read_text())
     d = dataset.load(args.data / "train.npz")
     classes = tuple(str(c) for c in d["classes"])

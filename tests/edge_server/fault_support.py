@@ -15,7 +15,7 @@ import aiohttp
 
 from edge_server.cloud.service import Phase, open_phase
 from edge_server.daemon.config import EdgeConfig
-from edge_server.daemon.pool import SwappablePool
+from edge_server.daemon.pool import SwappablePool, make_pool
 from edge_server.daemon.service import EdgeService
 from edge_server.http.metrics import Registry
 from edge_server.map.service import MapService
@@ -80,7 +80,7 @@ async def edge(
 ) -> AsyncIterator[Edge]:
     """The daemon's parts (app.py's cleanup contexts, minus HTTP) in this loop."""
     map_service = MapService(cfg.map.db_path, cfg.map.merge_radius_m)
-    pool = SwappablePool(cfg.work)
+    pool = make_pool(cfg.work)
     session = aiohttp.ClientSession() if with_cloud else None
     phase = open_phase(cfg.cloud, session) if session is not None else None
     bus = Bus(cfg.link.lcm_url, role="edge")
