@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -147,7 +148,6 @@ def default_base(out: Path, base: Path | None) -> Path:
 def run_meshes(args: argparse.Namespace) -> int:
     """`--meshes` / `--rollback`: one line per problem on stderr, exit 2; a rejected candidate
     exits 1."""
-    import sys
 
     from edge_server.errors import EdgeError, TrainingError
     from edge_server.training import byo, install

@@ -80,3 +80,16 @@ def test_daemon_exits_2_on_a_bad_config(tmp_path: Path) -> None:
     )
     assert proc.returncode == 2
     assert "work.queue_size" in proc.stderr
+
+
+def test_the_ray_backend_is_typed_config_and_the_process_pool_stays_the_default() -> None:
+    assert from_mapping({}).work.backend == "process"
+    w = from_mapping({"work": {"backend": "ray", "ray_address": "10.0.0.2:6379", "workers": 4}})
+    assert (w.work.backend, w.work.ray_address, w.work.n_workers()) == ("ray", "10.0.0.2:6379", 4)
+    for bad, field in (
+        ({"backend": "dask"}, "work.backend"),
+        ({"backend": "ray", "workers": 2}, "work.ray_address"),
+        ({"backend": "ray", "ray_address": "h:1"}, "work.workers"),  # 0 = "per core": whose?
+    ):
+        with pytest.raises(ConfigError, match=field):
+            from_mapping({"work": bad})

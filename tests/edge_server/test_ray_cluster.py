@@ -18,12 +18,14 @@ from pathlib import Path
 
 import pytest
 
+from tests.deps import require
 from tests.edge_server.ray_support import REPO, Cluster, env, is_loopback, listeners, local_cluster
 from tests.edge_server.ray_support import why_not as cannot
 
 
 @pytest.fixture(scope="module")
 def cluster() -> Iterator[Cluster]:
+    require("ray")  # declared in '.[dev]' (via '.[scale]'): missing is a broken install
     why = cannot()
     if why is not None:
         if os.environ.get("CI"):
