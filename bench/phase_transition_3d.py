@@ -1,16 +1,22 @@
 """Figure 4 of the RoboCloud paper on the project's 3D path (CORE-CloudSight analogue), measured.
 
     OMP_NUM_THREADS=1 .venv/bin/python bench/phase_transition_3d.py --model-dir models/recognition \
-        --data out/recognition_data [--views-per-set 1] [--json] [--plot docs/cloud_figure4_3d.png]
+        [--data out/recognition_data | --openset-cache /work/cache/openset] [--psi openset|votes] \
+        [--views-per-set 1] [--json] [--plot docs/cloud_figure4_3d.png]
 
 Mission cloud: the shipped 3D recogniser (`edge_server.recognition.Recognizer`: ESF + the
-one-vs-one SVM voter in ONNX, Ψ = votes(winner)/(K−1), the other/background class), fed the
-held-out views of `robocloud train`'s data set (`eval.npz`: held-out instances, 16 planar views
-each, rendered, segmented by the agent's code, ESF). A 16-view ring holds 4 orthogonal
+one-vs-one SVM voter in ONNX, the other/background class) with the daemon's local confidence
+`--psi` — "openset" (the default: the model card's open-set confidence and Ψthr,
+`edge_server.recognition.openset`) or "votes" (Ψ = votes(winner)/(K−1), Ψthr 1, plus the
+view-agreement rule) — fed the held-out views of `robocloud train`'s data set (`eval.npz`:
+held-out instances, 16 planar views each, rendered, segmented by the agent's code, ESF), or,
+when that data set is not there, the same 33 held-out instances' views from the open-set
+evaluation's cache (`robocloud eval openset`, group `held_out`: the same viewpoints, rendered
+with a later agent). A 16-view ring holds 4 orthogonal
 viewpoint sets (starting at 0°, 22.5°, 45°, 67.5°); each set is one observation, with its own
-public-cloud crop. Per set the daemon's rule: fuse (most confident view wins), then
-`view_agreement_psi` (Ψ drops to the agreeing share when fewer than `work.min_view_agreement`
-of the views name the fused label), then the gate (`decide`, Ψthr = 1). Unfamiliar objects
+public-cloud crop. Per set the daemon's rule: `Confidence.fuse` (the most confident view's
+label; open-set: the p-values of the agreeing views; votes: the fused Ψ, then
+`view_agreement_psi`), then the gate (`decide`, the card's Ψthr for --psi). Unfamiliar objects
 (teddy, bunny — never in the mission's training) are rendered here through the same
 `edge_server.training.dataset.run_job`: instances 6, 7, ... (--unfamiliar-instances per class;
 0-5 trained the public simulator's recogniser; from 8 on they are seeded variants — size and
@@ -47,12 +53,12 @@ sys.path.append(str(ROOT / "bench"))  # after the packages: bench/agent.py must 
 from deadline import simulator  # noqa: E402
 from phase_transition import Obj, evaluate, public_pass  # noqa: E402
 
-from edge_server.cloud.config import PSI_THR_SVM_VOTES  # noqa: E402
 from edge_server.cloud.gate import LocalAnswer  # noqa: E402
 from edge_server.cloud.simulator.recogniser import crop_features  # noqa: E402
 from edge_server.cloud.simulator.train import render_crops, split_instances  # noqa: E402
 from edge_server.daemon.config import WorkConfig  # noqa: E402
 from edge_server.daemon.service import view_agreement_psi  # noqa: E402
+from edge_server.eval.openset_data import DEFAULT_CACHE  # noqa: E402
 
 VIEWS_PER_SET = 4  # --views-per-set: 4 orthogonal views fused, or 1 (single views, like CORE)
 
@@ -61,6 +67,9 @@ UNFAMILIAR = ("teddy", "bunny")
 #: the doubt signals of the ablation: a = vote Ψ, b = view agreement, c = background class
 SIGNALS = ("a", "b", "c")
 VARIANTS = ["".join(c) for n in (1, 2, 3) for c in combinations(SIGNALS, n)]
+
+
+PSI = "openset"  # --psi
 
 
 @dataclass(frozen=True)
@@ -94,6 +103,7 @@ def unfamiliar_views(per_class: int, seed: int) -> dict[str, np.ndarray]:
     full = raw.sum(axis=1)
     return {
         "esf": (full / full.sum(axis=1, keepdims=True)).astype(np.float32),
+        "sets": (raw / raw.sum(axis=2, keepdims=True)).astype(np.float32),
         "label": np.array(labels),
         "instance": np.array(insts),
         "view": np.concatenate(views),
@@ -103,39 +113,53 @@ def unfamiliar_views(per_class: int, seed: int) -> dict[str, np.ndarray]:
 
 def observations(
     rec: Any,
+    conf: Any,
     esf: np.ndarray,
+    sets: np.ndarray,
     names: np.ndarray,
     insts: np.ndarray,
     views: np.ndarray,
     npts: np.ndarray,
-    min_agreement: float,
 ) -> tuple[list[Observation], float]:
     """Fused observations per viewpoint set, and the mission latency in ms per object (voter,
-    fusion and the view-agreement rule; ESF is precomputed in the data set)."""
+    the open-set inputs, fusion and the confidence; ESF is precomputed in the data set)."""
     from edge_server.recognition.fusion import ViewAnswer, fuse
     from edge_server.recognition.onnx_voter import voter_features
 
     out = []
     t0 = time.perf_counter()
     votes = rec.voter.vote(voter_features(esf))
-    sets: dict[tuple[str, int, int], list[Any]] = {}
+    k_other = rec.classes.index(rec.other_class)
+    groups: dict[tuple[str, int, int], list[Any]] = {}
     for n in range(esf.shape[0]):
         v = int(views[n])
+        w = int(votes.winner[n])
+        extra: dict[str, float] = {}
+        if PSI == "openset" and rec.matcher is not None:
+            dist = rec.matcher.class_distances(sets[n])
+            extra["novelty"] = float(dist[w])
+            if rec.negatives is not None:
+                extra["ref_distance"] = min(
+                    float(dist[k_other]), rec.negatives.min_distance(sets[n])
+                )
         a = ViewAnswer(
-            label=rec.classes[int(votes.winner[n])],
+            label=rec.classes[w],
             psi=float(votes.psi[n]),
             votes=tuple(int(x) for x in votes.votes[n]),
             margin=float(votes.margin[n]),
             n_points=int(npts[n]),
             view=v,
+            decision_margin=float(votes.min_decision[n]) if votes.min_decision is not None else 0.0,
+            **extra,
         )
         # 4 views: view v belongs to the orthogonal set starting at v mod 4; 1 view: its own
         group = v % 4 if VIEWS_PER_SET == 4 else v
-        sets.setdefault((str(names[n]), int(insts[n]), group), []).append(a)
-    for (name, inst, _start), answers in sorted(sets.items()):
-        f = fuse(answers)
+        groups.setdefault((str(names[n]), int(insts[n]), group), []).append(a)
+    for (name, inst, _start), answers in sorted(groups.items()):
+        # open-set: the daemon's confidence; votes: the plain fused Ψ (the ablation adds the
+        # agreement rule as its own signal b)
+        f = conf.fuse(answers) if PSI == "openset" else fuse(answers)
         labels = tuple(a.label for a in answers)
-        view_agreement_psi(f.label, f.psi, list(labels), min_agreement)  # timed with the rest
         out.append(Observation(name, inst, f.label, f.psi, labels))
     ms = (time.perf_counter() - t0) * 1000.0 / max(1, len(out))
     return out, ms
@@ -145,8 +169,9 @@ def local_answer(
     o: Observation, signals: str, min_agreement: float, other_class: str
 ) -> LocalAnswer:
     """What the gate sees with only `signals` of the daemon's doubt signals switched on:
-    a = the fused vote Ψ, b = the view-agreement rule (the daemon's `view_agreement_psi`),
-    c = the background flag. "abc" is exactly the daemon's local answer."""
+    a = the fused confidence (votes Ψ, or the open-set confidence, which has the agreement
+    share built in), b = the view-agreement rule (the daemon's `view_agreement_psi`), c = the
+    background flag. "abc" is exactly the daemon's local answer."""
     psi = o.psi if "a" in signals else 1.0
     if "b" in signals:
         psi = view_agreement_psi(o.label, psi, list(o.view_labels), min_agreement)
@@ -155,29 +180,42 @@ def local_answer(
 
 async def bench(args: argparse.Namespace) -> dict[str, Any]:
     from edge_server.recognition import Recognizer
+    from edge_server.recognition.openset import Confidence
     from edge_server.training.dataset import load
 
-    rec = Recognizer.from_model_dir(args.model_dir, with_matcher=False)
-    d = load(args.data / "eval.npz")
-    cls = [str(c) for c in d["classes"]]
-    if tuple(cls) != tuple(rec.classes):
-        raise SystemExit(f"data classes {cls} differ from the model's {list(rec.classes)}")
-    names = np.array([cls[int(i)] for i in d["label"]])
-    keep = names != rec.other_class  # ground truth of a test object is a real class
+    rec = Recognizer.from_model_dir(args.model_dir, with_matcher=PSI == "openset")
     mv = args.min_view_agreement
+    conf = Confidence.from_model_dir(args.model_dir, PSI, mv)
+    if args.psi_thr is None:
+        args.psi_thr = conf.threshold
+    if (args.data / "eval.npz").is_file():
+        d = load(args.data / "eval.npz")
+        cls = [str(c) for c in d["classes"]]
+        if tuple(cls) != tuple(rec.classes):
+            raise SystemExit(f"data classes {cls} differ from the model's {list(rec.classes)}")
+        names = np.array([cls[int(i)] for i in d["label"]])
+        held_source = str(args.data / "eval.npz")
+    else:
+        d = openset_held_out(args.openset_cache)
+        names = d["label"]
+        held_source = f"{args.openset_cache} (robocloud eval openset, group held_out)"
+    keep = names != rec.other_class  # ground truth of a test object is a real class
     known, l_m = observations(
         rec,
+        conf,
         d["esf"][keep],
+        d["sets"][keep],
         names[keep],
         d["instance"][keep],
         d["view"][keep],
         d["n_points"][keep],
-        mv,
     )
     t0 = time.perf_counter()
     u = unfamiliar_views(args.unfamiliar_instances, args.seed)
     render_s = time.perf_counter() - t0
-    unf, _ = observations(rec, u["esf"], u["label"], u["instance"], u["view"], u["n_points"], mv)
+    unf, _ = observations(
+        rec, conf, u["esf"], u["sets"], u["label"], u["instance"], u["view"], u["n_points"]
+    )
     items = known + unf
     objs: list[Obj] = []
     for i, o in enumerate(items):
@@ -195,7 +233,9 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
         "known_instances": len({(o.truth, o.instance) for o in known}),
         "l_m_ms": l_m,
         "unfamiliar_render_s": round(render_s, 1),
+        "psi": PSI,
         "psi_thr": args.psi_thr,
+        "held_out_views": held_source,
         "min_view_agreement": mv,
         "t_tol_ms": args.t_tol,
         "model": str(args.model_dir),
@@ -267,12 +307,28 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
     out["figure4_3d"] = rows
     out["note"] = (
         f"mission = shipped 3D recogniser (ESF + SVM voter, {VIEWS_PER_SET} view(s) per set, "
-        "fused, the daemon's view-agreement rule); l_m covers the voter + fusion + rule only "
-        "(ESF is precomputed in eval.npz); ablation by the gate's doubt signals: a = vote Ψ < "
-        "Ψthr, b = fewer than min_view_agreement of the views name the fused label, c = "
-        "background class; abc = the daemon; 2 shared cores"
+        f"fused, confidence psi = {PSI}); l_m covers the voter, the open-set inputs, fusion "
+        "and the confidence (ESF is precomputed); ablation by the gate's doubt signals: a = "
+        "fused confidence < Ψthr, b = fewer than min_view_agreement of the views name the "
+        "fused label, c = background class; abc = the daemon; 2 shared cores"
     )
     return out
+
+
+def openset_held_out(cache: Path) -> dict[str, np.ndarray]:
+    """The 33 held-out known instances' views from the open-set evaluation's cache."""
+    from edge_server.eval.openset_data import load_cache, plan
+
+    meshes = load_cache(cache, [j for j in plan() if j.group == "held_out"])
+    meshes = [m for m in meshes if m.esf.shape[0]]
+    return {
+        "esf": np.concatenate([m.esf for m in meshes]),
+        "sets": np.concatenate([m.sets for m in meshes]),
+        "label": np.concatenate([[m.job.cls] * m.esf.shape[0] for m in meshes]),
+        "instance": np.concatenate([[m.job.instance] * m.esf.shape[0] for m in meshes]),
+        "view": np.concatenate([m.view for m in meshes]),
+        "n_points": np.concatenate([m.n_points for m in meshes]),
+    }
 
 
 def _psi_below_1(rec: Any, esf: np.ndarray) -> float:
@@ -342,7 +398,12 @@ def main() -> int:
     ap.add_argument("--data", type=Path, default=Path("out/recognition_data"))
     ap.add_argument("--scale", type=float, default=0.05)
     ap.add_argument("--t-tol", type=float, default=4000.0)
-    ap.add_argument("--psi-thr", type=float, default=PSI_THR_SVM_VOTES)
+    ap.add_argument("--psi", choices=("openset", "votes"), default="openset")
+    ap.add_argument(
+        "--psi-thr", type=float, default=None, help="default: the model card's for --psi"
+    )
+    ap.add_argument("--openset-cache", type=Path, default=DEFAULT_CACHE,
+                    help="held-out views when --data has no eval.npz")  # fmt: skip
     ap.add_argument(
         "--min-view-agreement", type=float, default=WorkConfig().min_view_agreement,
         help="the daemon's work.min_view_agreement (0 = off)",
@@ -353,8 +414,9 @@ def main() -> int:
     ap.add_argument("--views-per-set", type=int, choices=[1, 4], default=4)
     ap.add_argument("--from-json", type=Path, default=None, help="print the tables of a saved run")
     args = ap.parse_args()
-    global VIEWS_PER_SET
+    global VIEWS_PER_SET, PSI
     VIEWS_PER_SET = args.views_per_set
+    PSI = args.psi
     out = json.loads(args.from_json.read_text()) if args.from_json else asyncio.run(bench(args))
     if args.plot:
         plot(out, args.plot)

@@ -75,7 +75,8 @@ class WorkConfig:
     RC_IMAGE frames ("" = the 2D path is off); psi_thr_2d: its Ψthr (softmax; the paper: 0.7);
     min_view_agreement: an object is doubtful when fewer than this share of its views name the
     fused label (0 = off; only with psi = "votes"); psi: the 3D path's local confidence,
-    "openset" (novelty p-values fused over the views, docs/recognition.md; the default) or
+    "openset" (shape-ratio and voter p-values fused over the views, docs/recognition.md; the
+    default) or
     "votes" (the paper's Ψ = votes/(K-1), most confident view, plus the agreement rule); the
     gate's Ψthr is the model card's for that method unless [cloud.gate] psi_thr is set;
     workers: recognition processes (0 = one per core); worker_nice: how

@@ -13,9 +13,13 @@ then turns four-view sets into a label, a confidence and doubtful / not:
 - `conformal`: split conformal over the voter's scores (nonconformity of class k: minus k's
   smallest pairwise decision), p-values averaged over the views; confidence = top p − second p
   (a singleton prediction set at any level between them);
-- `openset`: the new confidence (`edge_server.recognition.openset`): novelty p-values among
-  all known classes' calibration views, fused; `openset_per_class`: the same with p-values
-  among the chosen class's calibration views only.
+- `openset`: the default (`edge_server.recognition.openset`): per view the smaller of two
+  pooled conformal p-values — the shape ratio (novelty / distance to the nearest non-known
+  reference view: the matcher's `other` views and the negative universe of
+  `edge_server.training.negatives`) and the voter's nonconformity (−the smallest pairwise
+  decision of the class) — fused over the views that agree;
+- `openset_novelty`: the previous session's default, novelty p-values alone (pooled);
+  `openset_per_class`: novelty p-values among the chosen class's calibration views only.
 
 Thresholds of `margin`, `conformal` and `openset` are chosen on the calibration instances only
 (α = 0.05 of their four-view sets doubtful; `openset` with leave-one-instance-out p-values).
@@ -38,10 +42,12 @@ from edge_server.eval.openset_data import MeshViews
 from edge_server.recognition import Recognizer
 from edge_server.recognition.fusion import FusedAnswer, ViewAnswer, fuse
 from edge_server.recognition.onnx_voter import pair_order, voter_features
-from edge_server.recognition.openset import Calibration, Confidence, fuse_openset
+from edge_server.recognition.openset import Calibration, Confidence, fuse_openset, shape_score
 
 ALPHA = 0.05
-METHODS = ("votes", "agreement", "margin", "matcher", "conformal", "openset_per_class", "openset")
+METHODS = ("votes", "agreement", "margin", "matcher", "conformal", "openset_per_class",
+           "openset_novelty", "openset")  # fmt: skip
+NOVELTY_METHODS = ("openset_novelty", "openset_per_class")
 DEFAULT = "openset"
 
 
@@ -60,6 +66,7 @@ def answer_meshes(rec: Recognizer, meshes: list[MeshViews]) -> list[MeshAnswers]
     """Run the voter and the matcher on every cached view (batched ONNX)."""
     assert rec.matcher is not None
     k = len(rec.classes)
+    k_other = rec.classes.index(rec.other_class)
     pairs = pair_order(k)
     out = []
     for mv in meshes:
@@ -79,11 +86,14 @@ def answer_meshes(rec: Recognizer, meshes: list[MeshViews]) -> list[MeshAnswers]
         for r in range(mv.esf.shape[0]):
             dist = rec.matcher.class_distances(mv.sets[r])
             w = int(v.winner[r])
+            ref = math.nan
+            if rec.negatives is not None:
+                ref = min(float(dist[k_other]), rec.negatives.min_distance(mv.sets[r]))
             voter.append(ViewAnswer(
                 rec.classes[w], float(v.psi[r]), tuple(int(x) for x in v.votes[r]),
                 float(v.margin[r]), int(mv.n_points[r]), int(mv.view[r]),
                 decision_margin=float(v.min_decision[r]) if v.min_decision is not None else 0.0,
-                novelty=float(dist[w]),
+                novelty=float(dist[w]), ref_distance=ref,
             ))  # fmt: skip
             order = np.argsort(dist, kind="stable")
             d1, d2 = float(dist[order[0]]), float(dist[order[1]])
@@ -121,22 +131,32 @@ def _most_confident(answers: list[ViewAnswer], key: Callable[[ViewAnswer], float
 class Methods:
     """Every method's set answer, given the calibration-derived parts."""
 
-    def __init__(self, rec: Recognizer, cal: Calibration, conformal: dict[int, np.ndarray],
-                 thresholds: dict[str, float]) -> None:  # fmt: skip
+    def __init__(
+        self,
+        rec: Recognizer,
+        cal: Calibration,
+        conformal: dict[int, np.ndarray],
+        thresholds: dict[str, float],
+        cal_novelty: Calibration | None = None,
+    ) -> None:
         self.rec, self.cal, self.conformal, self.thr = rec, cal, conformal, thresholds
+        self.cal_novelty = cal_novelty or cal
         self.other = rec.other_class
         self.agree = Confidence("votes", None, rec.psi_thr, 0.5)
 
     def conformal_p(self, nonconf: np.ndarray) -> np.ndarray:
-        """(V, K) p-values; classes without calibration data get 0."""
+        """(V, K) p-values (crepes, one Mondrian category per class, unsmoothed); classes
+        without calibration data get 0."""
+        from crepes import ConformalClassifier
+
         p = np.zeros_like(nonconf)
         for c, s in self.conformal.items():
-            n_ge = s.size - np.searchsorted(s, nonconf[:, c], side="left")
-            p[:, c] = (1 + n_ge) / (s.size + 1)
+            cc = ConformalClassifier().fit(s)
+            p[:, c] = cc.predict_p(nonconf[:, c : c + 1], smoothing=False)[:, 0]
         return p
 
     def raw(self, method: str, ma: MeshAnswers, rows: list[int],
-            cal: Calibration | None = None) -> tuple[str, float]:  # fmt: skip
+            cal: tuple[Calibration, Calibration] | None = None) -> tuple[str, float]:  # fmt: skip
         """(label, confidence) before the threshold; confidence -inf for "other"."""
         va = [ma.voter[r] for r in rows]
         if method == "votes":
@@ -155,9 +175,10 @@ class Methods:
             p = self.conformal_p(ma.nonconf[rows]).mean(axis=0)
             order = np.argsort(-p, kind="stable")
             label, conf = self.rec.classes[int(order[0])], float(p[order[0]] - p[order[1]])
-        elif method in ("openset", "openset_per_class"):
-            c = cal or self.cal
-            c = dataclasses.replace(c, pooled=method == "openset")
+        elif method in ("openset", *NOVELTY_METHODS):
+            new, nov = cal or (self.cal, self.cal_novelty)
+            c = new if method == "openset" else nov
+            c = dataclasses.replace(c, pooled=method != "openset_per_class")
             f = fuse_openset(va, c, 0.5)
             label, conf = f.label, f.psi
         else:
@@ -165,7 +186,7 @@ class Methods:
         return label, (-math.inf if label == self.other else conf)
 
     def answer(self, method: str, ma: MeshAnswers, rows: list[int],
-               cal: Calibration | None = None) -> SetAnswer:  # fmt: skip
+               cal: tuple[Calibration, Calibration] | None = None) -> SetAnswer:  # fmt: skip
         if not rows:
             return SetAnswer("unknown", -math.inf, True)
         label, conf = self.raw(method, ma, rows, cal)
@@ -179,20 +200,44 @@ class Methods:
 
 
 def calibration_scores(rec: Recognizer, cal_meshes: list[MeshAnswers]) -> dict[str, Any]:
-    """Novelty of every calibration view w.r.t. its true class (for openset.npz)."""
+    """Per calibration view, w.r.t. its true class: the novelty, the shape score of the default
+    (the ratio novelty / reference distance when the model has negatives, else the novelty) and
+    the voter's nonconformity (for openset.npz)."""
     assert rec.matcher is not None
-    score, label, inst = [], [], []
+    nov, score, voter, label, inst = [], [], [], [], []
     for ma in cal_meshes:
         k = rec.classes.index(ma.views.job.cls)
         for r in range(ma.views.esf.shape[0]):
-            score.append(rec.matcher.class_distance(ma.views.sets[r], k))
+            n = rec.matcher.class_distance(ma.views.sets[r], k)
+            a = dataclasses.replace(ma.voter[r], novelty=n)
+            nov.append(n)
+            score.append(shape_score(a, "ratio" if rec.negatives is not None else "novelty"))
+            voter.append(float(ma.nonconf[r, k]))
             label.append(k)
             inst.append(ma.views.job.instance)
     return {
         "score": np.array(score, np.float64),
+        "novelty": np.array(nov, np.float64),
+        "voter_score": np.array(voter, np.float64),
         "label": np.array(label, np.int16),
         "instance": np.array(inst, np.int32),
     }
+
+
+def _calibrations(
+    rec: Recognizer, scores: dict[str, Any], keep: np.ndarray, thr: tuple[float, float] = (0.0, 0.0)
+) -> tuple[Calibration, Calibration]:
+    """(default, novelty-only) calibrations from the calibration views selected by `keep`."""
+    lab = scores["label"]
+
+    def by_class(key: str) -> dict[int, np.ndarray]:
+        return {int(c): np.sort(scores[key][keep & (lab == c)]) for c in np.unique(lab)}
+
+    kind = "ratio" if rec.negatives is not None else "novelty"
+    new = Calibration(rec.classes, rec.other_class, by_class("score"), thr[0], True, kind,
+                      np.sort(scores["voter_score"][keep]))  # fmt: skip
+    nov = Calibration(rec.classes, rec.other_class, by_class("novelty"), thr[1])
+    return new, nov
 
 
 def _threshold(confs: list[float], alpha: float = ALPHA) -> float:
@@ -202,37 +247,36 @@ def _threshold(confs: list[float], alpha: float = ALPHA) -> float:
     return float(s[min(m, s.size - 1)])
 
 
-def choose_thresholds(rec: Recognizer, cal_meshes: list[MeshAnswers],
-                      scores: dict[str, Any]) -> tuple[dict[str, float], Calibration,
-                                                       dict[int, np.ndarray]]:  # fmt: skip
-    """Thresholds of margin/conformal/openset on calibration four-view sets only."""
+def choose_thresholds(
+    rec: Recognizer, cal_meshes: list[MeshAnswers], scores: dict[str, Any]
+) -> tuple[dict[str, float], Calibration, dict[int, np.ndarray], Calibration]:
+    """Thresholds of margin/conformal/openset* on calibration four-view sets only (the openset
+    methods with leave-one-instance-out p-values: a new object's views are never among the
+    calibration views). Returns the thresholds, the default's calibration, the conformal
+    method's per-class scores and the novelty-only calibration."""
     k_other = rec.classes.index(rec.other_class)
-    by_class = {
-        int(c): np.sort(scores["score"][scores["label"] == c]) for c in np.unique(scores["label"])
-    }
-    cal = Calibration(rec.classes, rec.other_class, by_class, 0.0)
+    cal_all = _calibrations(rec, scores, np.ones(scores["label"].size, bool))
     conf_scores: dict[int, list[float]] = {}
     for ma in cal_meshes:
         k = rec.classes.index(ma.views.job.cls)
         conf_scores.setdefault(k, []).extend(ma.nonconf[:, k].tolist())
     conformal = {k: np.sort(np.array(v)) for k, v in conf_scores.items() if k != k_other}
-    m = Methods(rec, cal, conformal, {})
+    m = Methods(rec, cal_all[0], conformal, {}, cal_all[1])
     confs: dict[str, list[float]] = {m_: [] for m_ in ("margin", "conformal", "openset",
-                                                      "openset_per_class")}  # fmt: skip
+                                                      *NOVELTY_METHODS)}  # fmt: skip
     for ma in cal_meshes:
         k, inst = rec.classes.index(ma.views.job.cls), ma.views.job.instance
         keep = ~((scores["label"] == k) & (scores["instance"] == inst))
-        loo = Calibration(rec.classes, rec.other_class, {
-            int(c): np.sort(scores["score"][keep & (scores["label"] == c)])
-            for c in np.unique(scores["label"])
-        }, 0.0)  # fmt: skip
+        loo = _calibrations(rec, scores, keep)
         for rows in view_sets(ma):
             if not rows:
                 continue
             for meth in confs:
                 confs[meth].append(m.raw(meth, ma, rows, loo)[1])
     thr = {meth: _threshold(v) for meth, v in confs.items()}
-    return thr, Calibration(rec.classes, rec.other_class, by_class, thr["openset"]), conformal
+    new, nov = _calibrations(rec, scores, np.ones(scores["label"].size, bool),
+                             (thr["openset"], thr["openset_novelty"]))  # fmt: skip
+    return thr, new, conformal, nov
 
 
 def aurc(conf: list[float], error: list[bool]) -> tuple[float, list[tuple[float, float]]]:

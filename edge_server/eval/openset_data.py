@@ -112,7 +112,11 @@ def unfamiliar_mesh(family: Family, instance: int, cache: Path) -> Any:
 
 
 def job_mesh(job: MeshJob, cache: Path) -> Any:
-    """The mesh of one job (known classes from the catalog)."""
+    """The mesh of one job (known classes from the catalog; procedural negatives)."""
+    from edge_server.training.negatives import SOURCE, procedural_negative
+
+    if job.source == SOURCE:
+        return procedural_negative(job.path, job.instance)
     if job.source:  # a mesh file (unfamiliar families; development meshes)
         fam = Family(job.cls, job.source, job.path)
         return unfamiliar_mesh(fam, job.instance, cache)

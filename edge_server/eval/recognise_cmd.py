@@ -118,9 +118,10 @@ def recognise_files(args: argparse.Namespace) -> dict[str, Any]:
             views.append(row)
             continue
         answers.append(a)
-        p = conf.calibration.p_value(a.label, a.novelty) if conf.calibration else None
+        p = conf.calibration.p_view(a) if conf.calibration else None
+        ref = a.ref_distance if math.isfinite(a.ref_distance) else None
         row.update(label=a.label, psi_votes=a.psi, decision_margin=a.decision_margin,
-                   novelty=a.novelty, p_value=p, n_points=a.n_points)  # fmt: skip
+                   novelty=a.novelty, p_value=p, n_points=a.n_points, ref_distance=ref)  # fmt: skip
         views.append(row)
     thr = args.psi_thr if args.psi_thr is not None else conf.threshold
     out: dict[str, Any] = {"views": views, "psi": args.psi, "threshold": thr}

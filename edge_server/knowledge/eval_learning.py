@@ -73,6 +73,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--min-psi", type=float, default=None,
                    help="lookup threshold (default: KnowledgeConfig's, 0.0)")  # fmt: skip
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument(
+        "--psi", choices=("openset", "votes"), default="openset",
+        help="the gate's local confidence (work.psi; the what-if rows: votes)",
+    )  # fmt: skip
     p.add_argument("--json", action="store_true")
     p.add_argument("--docs", type=Path, default=None, help="write knowledge_eval.json + PNG here")
 
@@ -144,11 +148,11 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
             ]
     cache = args.cache or Path(f"out/learning/encounters_{args.split}.npz")
     encs = build(jobs, cache, args.workers)
-    # the mission cloud as the edge daemon runs it: an object is also doubtful when fewer than
-    # half of its views name the fused label (work.min_view_agreement = 0.5); `m_plain` is the
-    # fusion alone, kept as a what-if
-    m = Mission(args.model_dir, doubt_on_disagreement=True)
-    m_plain = Mission(args.model_dir)
+    # the mission cloud as the edge daemon runs it: `--psi` (open-set confidence by default; with
+    # votes an object is also doubtful when fewer than half of its views name the fused label,
+    # work.min_view_agreement = 0.5); `m_plain` is the votes fusion alone, kept as a what-if
+    m = Mission(args.model_dir, doubt_on_disagreement=True, psi=args.psi)
+    m_plain = Mission(args.model_dir, psi="votes")
     guards = GuardConfig()
     loose = GuardConfig(min_agree=1.0, min_score=0.0)
     strict = GuardConfig(min_agree=3.0)
@@ -279,6 +283,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         "runs": args.runs,
         "guards": guards.__dict__,
         "lookup": {"min_view_share": lookup[0], "min_psi": lookup[1]},
+        "psi": args.psi,
         "model_dir": str(args.model_dir),
         "seconds": round(time.perf_counter() - t_start, 1),
     }

@@ -7,6 +7,7 @@ public cloud (the simulator's own recogniser on the crop, its latency model, poi
 
 from __future__ import annotations
 
+import math
 import tempfile
 import time
 from dataclasses import dataclass
@@ -35,15 +36,22 @@ class Step:
 
 
 class Mission:
-    """The mission model's voter + fusion over precomputed ESF sets, and the public cloud."""
+    """The mission model's voter + fusion over precomputed ESF sets, and the public cloud.
+    psi: the gate's local confidence as the daemon's `work.psi` — "openset" (the default: the
+    model card's open-set confidence and threshold, `edge_server.recognition.openset`) or
+    "votes" (the paper's Ψ with Ψthr from the card)."""
 
-    def __init__(self, model_dir: Path, doubt_on_disagreement: bool = False) -> None:
+    def __init__(
+        self, model_dir: Path, doubt_on_disagreement: bool = False, psi: str = "openset"
+    ) -> None:
         from edge_server.cloud.simulator.model import LatencyModel
         from edge_server.cloud.simulator.recogniser import OnnxCropRecogniser
         from edge_server.cloud.synonyms import SynonymTable
         from edge_server.recognition import Recognizer
+        from edge_server.recognition.openset import Confidence
 
         self.rec = Recognizer.from_model_dir(model_dir)
+        self.conf = Confidence.from_model_dir(model_dir, psi) if psi == "openset" else None
         self.rec_dir = model_dir
         self.cloud = OnnxCropRecogniser()
         self.synonyms = SynonymTable()
@@ -64,17 +72,38 @@ class Mission:
 
         t0 = time.perf_counter()
         v = self.rec.voter.vote(voter_features(e.sets.mean(axis=1)))
-        answers = [
-            ViewAnswer(self.rec.classes[int(v.winner[i])], float(v.psi[i]),
-                       tuple(int(x) for x in v.votes[i]), float(v.margin[i]), e.n_points[i], i)
-            for i in range(e.sets.shape[0])
-        ]  # fmt: skip
+        answers = []
+        for i in range(e.sets.shape[0]):
+            nov, ref = self._novelty(e.sets[i], int(v.winner[i]))
+            dm = float(v.min_decision[i]) if v.min_decision is not None else 0.0
+            answers.append(ViewAnswer(
+                self.rec.classes[int(v.winner[i])], float(v.psi[i]),
+                tuple(int(x) for x in v.votes[i]), float(v.margin[i]), e.n_points[i], i,
+                decision_margin=dm, novelty=nov, ref_distance=ref,
+            ))  # fmt: skip
+        if self.conf is not None:  # the daemon's default: open-set confidence, card's Ψthr
+            f = self.conf.fuse(answers)
+            doubtful = f.label == self.rec.other_class or f.psi < self.conf.threshold
+            ms = (time.perf_counter() - t0) * 1e3 + e.esf_ms * e.sets.shape[0]
+            return f.label, f.psi, f.winning_view, doubtful, ms
         f = fuse(answers)
         ms = (time.perf_counter() - t0) * 1e3 + e.esf_ms * e.sets.shape[0]
         doubtful = self.rec.is_doubtful(f)
         if self.doubt_on_disagreement:  # what-if: fewer than half the views agree with the winner
             doubtful = doubtful or 2 * sum(a.label == f.label for a in answers) < len(answers)
         return f.label, f.psi, f.winning_view, doubtful, ms
+
+    def _novelty(self, sets: np.ndarray, w: int) -> tuple[float, float]:
+        """(novelty, ref_distance) of one view, as `Recognizer.classify_view` fills them."""
+        rec = self.rec
+        if self.conf is None or rec.matcher is None:
+            return math.nan, math.nan
+        dist = rec.matcher.class_distances(sets)
+        ref = math.nan
+        if rec.negatives is not None:
+            k_other = rec.classes.index(rec.other_class)
+            ref = min(float(dist[k_other]), rec.negatives.min_distance(sets))
+        return float(dist[w]), ref
 
     def public(
         self, crop: bytes, rng: np.random.Generator, poison: float, mode: str = "uniform"

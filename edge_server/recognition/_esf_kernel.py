@@ -293,3 +293,18 @@ def centre_and_scale(pts: np.ndarray, half: float) -> tuple[np.ndarray, float]: 
             local[i, 1] *= s
             local[i, 2] *= s
     return local, radius
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def l1_rows(table: np.ndarray, q: np.ndarray) -> np.ndarray:  # pragma: no cover - JIT
+    """L1 distance of q (F,) to every row of table (V, F), float32, without a (V, F) temporary
+    (numpy's abs(table - q).sum(axis=1) allocates and walks one; the view matcher and the
+    open-set reference scan are this loop)."""
+    n, f = table.shape
+    out = np.empty(n, dtype=np.float32)
+    for i in range(n):
+        s = np.float32(0.0)
+        for j in range(f):
+            s += abs(table[i, j] - q[j])
+        out[i] = s
+    return out

@@ -28,7 +28,10 @@ class ViewAnswer:
         1 for 99.7 % of views); matcher: d2 - d1. Informational: fusion does not use it.
     novelty: voter: the view matcher's Eq. 1 distance to the nearest training view of the
         chosen class (NaN without a matcher); matcher: d1. The open-set confidence
-        (`openset.py`) turns it into a per-class p-value.
+        (`openset.py`) turns it into a p-value.
+    ref_distance: voter: the Eq. 1 distance to the nearest view of anything that is not a
+        known class — the matcher's `other` views and the model's open-set negatives
+        (`edge_server.training.negatives`); NaN when the model has none.
     """
 
     label: str
@@ -40,6 +43,7 @@ class ViewAnswer:
     ms: Mapping[str, float] = field(default_factory=dict)
     decision_margin: float = 0.0
     novelty: float = math.nan
+    ref_distance: float = math.nan
 
 
 @dataclass(frozen=True)

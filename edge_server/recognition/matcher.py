@@ -16,10 +16,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from edge_server.errors import ModelError, RecognitionError
+from edge_server.recognition._esf_kernel import l1_rows
 
 GROUPS = 4
 """Histograms in a view's descriptor set."""
@@ -75,7 +77,7 @@ class ViewMatcher:
         q = np.concatenate([c, s])
         if q.shape[0] != self._table.shape[1]:
             raise RecognitionError(f"descriptor length {c.shape[0]} does not match the matcher")
-        d = np.abs(self._table - q[None, :]).sum(axis=1)
+        d = l1_rows(self._table, q.astype(np.float32))
         out: np.ndarray = np.minimum.reduceat(d, self._starts)
         return out
 
@@ -87,7 +89,7 @@ class ViewMatcher:
             raise RecognitionError(f"descriptor length {c.shape[0]} does not match the matcher")
         end = self._starts[k + 1] if k + 1 < len(self._starts) else self._table.shape[0]
         rows = self._table[self._starts[k] : end]
-        return float(np.abs(rows - q[None, :]).sum(axis=1).min())
+        return float(l1_rows(rows, q.astype(np.float32)).min())
 
     def match(self, desc_set: np.ndarray) -> Match:
         """Best class, its confidence S = 1 - d1/d2 and the margin d2 - d1."""
@@ -100,13 +102,7 @@ class ViewMatcher:
     def save(self, path: Path) -> None:
         """Write the matcher as a compressed .npz, tables quantised to uint8 on a square-root
         scale (q = round(255·sqrt(x / max)); bins near zero keep their resolution)."""
-        f = self._table.shape[1] // 2
-        tables: dict[str, np.ndarray] = {}
-        for name, a in (("centroids", self._table[:, :f]), ("stds", self._table[:, f:])):
-            top = float(a.max()) if a.size else 0.0
-            q = np.round(255.0 * np.sqrt(a / top)) if top > 0 else np.zeros_like(a)
-            tables[name] = q.astype(np.uint8)
-            tables[f"{name}_max"] = np.asarray(top, dtype=np.float64)
+        tables = quantise_tables(self._table)
         tables["labels"] = self.labels.astype(np.int16)
         tables["classes"] = np.array(self.classes)
         tables["r"] = np.asarray(self.r, dtype=np.float64)
@@ -117,14 +113,60 @@ class ViewMatcher:
         """Read a matcher written by `save`; raises `ModelError` if it is missing or malformed."""
         try:
             with np.load(path, allow_pickle=False) as z:
-                c = (z["centroids"].astype(np.float32) / 255.0) ** 2 * float(z["centroids_max"])
-                s = (z["stds"].astype(np.float32) / 255.0) ** 2 * float(z["stds_max"])
-                return cls(
-                    c,
-                    s,
-                    z["labels"],
-                    tuple(str(c) for c in z["classes"]),
-                    float(z["r"]),
-                )
+                c, s = dequantise_tables(z)
+                return cls(c, s, z["labels"], tuple(str(c) for c in z["classes"]), float(z["r"]))
         except (OSError, KeyError, ValueError) as exc:
             raise ModelError(f"cannot load the view matcher from {path}: {exc}") from exc
+
+
+def quantise_tables(table: np.ndarray) -> dict[str, np.ndarray]:
+    """(V, 2F) centroid ‖ std table → uint8 square-root-scale arrays + their maxima (for .npz)."""
+    f = table.shape[1] // 2
+    out: dict[str, np.ndarray] = {}
+    for name, a in (("centroids", table[:, :f]), ("stds", table[:, f:])):
+        top = float(a.max()) if a.size else 0.0
+        q = np.round(255.0 * np.sqrt(a / top)) if top > 0 else np.zeros_like(a)
+        out[name] = q.astype(np.uint8)
+        out[f"{name}_max"] = np.asarray(top, dtype=np.float64)
+    return out
+
+
+def dequantise_tables(z: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The inverse of `quantise_tables` (centroids, stds as float32)."""
+    c = (z["centroids"].astype(np.float32) / 255.0) ** 2 * float(z["centroids_max"])
+    s = (z["stds"].astype(np.float32) / 255.0) ** 2 * float(z["stds_max"])
+    return c, s
+
+
+class ReferenceViews:
+    """Descriptor-set statistics of reference views without classes — the open-set negatives
+    (`edge_server.training.negatives`): how close is a view to anything that is not a known
+    class? Same Eq. 1 distance and the same uint8 file format as the matcher's tables."""
+
+    def __init__(self, centroids: np.ndarray, stds: np.ndarray) -> None:
+        if centroids.shape != stds.shape or centroids.ndim != 2 or centroids.shape[0] < 1:
+            raise ModelError(f"reference views need (V, F) tables, got {centroids.shape}")
+        self._table = np.ascontiguousarray(np.hstack([centroids, stds]), dtype=np.float32)
+
+    def __len__(self) -> int:
+        return int(self._table.shape[0])
+
+    def min_distance(self, desc_set: np.ndarray) -> float:
+        """Eq. 1 distance from a view's descriptor set to the nearest reference view."""
+        c, s = set_stats(desc_set)
+        q = np.concatenate([c, s])
+        if q.shape[0] != self._table.shape[1]:
+            raise RecognitionError(f"descriptor length {c.shape[0]} does not match the references")
+        return float(l1_rows(self._table, q.astype(np.float32)).min())
+
+    def save(self, path: Path) -> None:
+        np.savez_compressed(path, allow_pickle=False, **quantise_tables(self._table))
+
+    @classmethod
+    def load(cls, path: Path) -> ReferenceViews:
+        """Read a file written by `save` (`ModelError` if it is missing or malformed)."""
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                return cls(*dequantise_tables(z))
+        except (OSError, KeyError, ValueError) as exc:
+            raise ModelError(f"cannot load reference views from {path}: {exc}") from exc

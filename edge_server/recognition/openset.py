@@ -5,14 +5,16 @@ gives the gate a confidence that also falls for shapes far from everything known
 
 - per view, the **novelty** n = the view matcher's Eq. 1 distance from the view's descriptor set
   to the nearest training view of the class the voter chose (`Recognizer.classify_view` fills
-  `ViewAnswer.novelty`);
+  `ViewAnswer.novelty`), and with the model's negatives (`edge_server.training.negatives`) the
+  **shape ratio** n / `ViewAnswer.ref_distance` (distance to the nearest view of anything that is
+  not a known class: far from the chosen class *and* near something unknown);
 - turned into a **conformal p-value** on calibration views (instances of the known classes used
-  neither for training nor for evaluation): p = (1 + #{calibration views whose novelty ≥ n}) /
-  (N + 1) — about uniform on [0, 1] for a view of a known object, near 0 for a shape farther
-  from the chosen class's training views than known objects' views are from theirs. `pooled`
-  (the default) ranks n among the calibration views of all known classes; per class (`pooled =
-  False`) among that class's only — with 3 calibration instances per class that estimate is
-  dominated by instance-to-instance differences (docs/recognition.md, open-set section);
+  neither for training nor for evaluation): p = (1 + #{calibration scores ≥ s}) / (N + 1) —
+  about uniform on [0, 1] for a view of a known object, near 0 for an unusual one. `pooled`
+  (the default) ranks among the calibration views of all known classes; per class (`pooled =
+  False`) among that class's only. With the card's `voter` flag the view's p is the smaller of
+  the shape p and the p of the voter's nonconformity (−the class's smallest pairwise SVM
+  decision): doubtful when either looks unlike the calibration views;
 - **fused** over the viewpoint set: the label is the paper's (the most confident view's, as
   `fusion.fuse`), the confidence the sum of the p-values of the views naming that label divided
   by the number of views, and 0 when fewer than half of the views (`work.min_view_agreement`)
@@ -43,6 +45,7 @@ PsiMethod = Literal["openset", "votes"]
 METHODS: tuple[str, ...] = ("openset", "votes")
 OTHER_P = 0.5
 FILE = "openset.npz"
+SCORES = ("novelty", "ratio")
 
 
 def view_agreement_psi(label: str, psi: float, labels: list[str], min_agreement: float) -> float:
@@ -54,24 +57,49 @@ def view_agreement_psi(label: str, psi: float, labels: list[str], min_agreement:
     return psi if share >= min_agreement else min(psi, share)
 
 
+def _p(sorted_scores: np.ndarray, x: float) -> float:
+    """Conformal p-value (1 + #{calibration scores ≥ x}) / (N + 1) (crepes' unsmoothed p)."""
+    if not math.isfinite(x) or sorted_scores.size == 0:
+        return 0.0
+    n_ge = sorted_scores.size - int(np.searchsorted(sorted_scores, x, side="left"))
+    return (1 + n_ge) / (sorted_scores.size + 1)
+
+
+def shape_score(a: ViewAnswer, score: str) -> float:
+    """A view's shape nonconformity: its novelty, or (`ratio`) novelty / distance to the nearest
+    non-known reference view — far from the chosen class *and* close to something unknown."""
+    if score == "ratio":
+        if not a.ref_distance > 0:
+            return math.inf if a.ref_distance == 0 else math.nan
+        return a.novelty / a.ref_distance
+    return a.novelty
+
+
 @dataclass(frozen=True)
 class Calibration:
-    """Per-class sorted calibration novelties (class index → array), the fused threshold, and
-    whether p-values rank among all classes' calibration views (pooled) or the class's own."""
+    """Per-class sorted calibration shape scores (class index → array), the fused threshold,
+    whether p-values rank among all classes' calibration views (pooled) or the class's own, the
+    shape score's kind, and optionally the pooled voter nonconformity scores (−the smallest
+    pairwise SVM decision for the true class): with them a view's p-value is the smaller of its
+    shape p and its voter p (doubtful when either looks unlike the calibration views)."""
 
     classes: tuple[str, ...]
     other_class: str
     scores: dict[int, np.ndarray]
     threshold: float
     pooled: bool = True
+    score: str = "novelty"
+    voter_scores: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         parts = [np.asarray(v, dtype=np.float64) for v in self.scores.values()]
         allv = np.sort(np.concatenate(parts)) if parts else np.zeros(0)
         object.__setattr__(self, "_all", allv)
+        if self.score not in SCORES:
+            raise ModelError(f"open-set score {self.score!r} is not one of {SCORES}")
 
     def p_value(self, label: str, novelty: float) -> float:
-        """Conformal p-value of a view answered `label` with this novelty (0 if NaN/unknown)."""
+        """Conformal p-value of a view answered `label` with this shape score (0 if NaN/unknown)."""
         if label == self.other_class:
             return OTHER_P
         try:
@@ -80,10 +108,14 @@ class Calibration:
             return 0.0  # a label without calibration data (e.g. a learned one): no evidence
         if self.pooled:
             s = self._all  # type: ignore[attr-defined]
-        if not math.isfinite(novelty) or s.size == 0:
-            return 0.0
-        n_ge = s.size - int(np.searchsorted(s, novelty, side="left"))
-        return (1 + n_ge) / (s.size + 1)
+        return _p(s, novelty)
+
+    def p_view(self, a: ViewAnswer) -> float:
+        """The view's p-value: shape p, and the voter's p when calibrated (the smaller)."""
+        p = self.p_value(a.label, shape_score(a, self.score))
+        if self.voter_scores is None or a.label == self.other_class or p == 0.0:
+            return p
+        return min(p, _p(self.voter_scores, -a.decision_margin))
 
     @classmethod
     def load(cls, model_dir: Path, classes: tuple[str, ...], other: str) -> Calibration:
@@ -92,16 +124,21 @@ class Calibration:
         sec = card.get("openset")
         if not sec:
             raise ModelError(f"{model_dir}: model card has no 'openset' section")
+        kind = str(sec.get("score", "novelty"))
         try:
             with np.load(model_dir / str(sec.get("file", FILE)), allow_pickle=False) as z:
                 names = tuple(str(c) for c in z["classes"])
                 score, label = z["score"].astype(np.float64), z["label"].astype(np.int64)
+                voter = np.sort(z["voter_score"].astype(np.float64)) if sec.get("voter") else None
         except (OSError, KeyError, ValueError) as exc:
             raise ModelError(f"{model_dir}: bad open-set calibration file: {exc}") from exc
         if names != classes:
             raise ModelError(f"{model_dir}: open-set classes differ from the model card's")
+        if kind == "ratio" and not (sec.get("negatives") or {}).get("file"):
+            raise ModelError(f"{model_dir}: open-set score 'ratio' needs the card's negatives")
         scores = {k: np.sort(score[label == k]) for k in np.unique(label).tolist()}
-        return cls(classes, other, scores, float(sec["threshold"]), bool(sec.get("pooled", True)))
+        return cls(classes, other, scores, float(sec["threshold"]),
+                   bool(sec.get("pooled", True)), kind, voter)  # fmt: skip
 
 
 def fuse_openset(
@@ -112,7 +149,7 @@ def fuse_openset(
     fewer than `min_agreement` of the views name it (`work.min_view_agreement`)."""
     f = fuse(answers)
     agreeing = [a for a in answers if a.label == f.label]
-    total = sum(cal.p_value(a.label, a.novelty) for a in agreeing)
+    total = sum(cal.p_view(a) for a in agreeing)
     conf = total / len(answers) if len(agreeing) / len(answers) >= min_agreement else 0.0
     return FusedAnswer(f.label, conf, f.winning_view, f.margin, f.n_views, f.views)
 

@@ -27,7 +27,7 @@ import numpy as np
 from edge_server.errors import ModelError, RecognitionError
 from edge_server.recognition.esf import N_BINS, esf, esf_set
 from edge_server.recognition.fusion import FusedAnswer, ViewAnswer, fuse
-from edge_server.recognition.matcher import GROUPS, ViewMatcher
+from edge_server.recognition.matcher import GROUPS, ReferenceViews, ViewMatcher
 from edge_server.recognition.onnx_voter import FEATURE, OnnxVoter, voter_features
 
 log = logging.getLogger(__name__)
@@ -75,7 +75,13 @@ class ModelCard:
 class Recognizer:
     """ESF + SVM voter (+ view matcher) over a model directory; single-threaded inference."""
 
-    def __init__(self, card: ModelCard, voter: OnnxVoter, matcher: ViewMatcher | None) -> None:
+    def __init__(
+        self,
+        card: ModelCard,
+        voter: OnnxVoter,
+        matcher: ViewMatcher | None,
+        negatives: ReferenceViews | None = None,
+    ) -> None:
         if voter.k != len(card.classes):
             raise ModelError(f"voter has {voter.k} classes, the card {len(card.classes)}")
         self.card = card
@@ -84,6 +90,8 @@ class Recognizer:
         self.psi_thr = card.psi_thr
         self.voter = voter
         self.matcher = matcher
+        self.negatives = negatives if matcher is not None else None
+        self._other_k = card.classes.index(card.other_class)
         self.counters: Counter[str] = Counter()
 
     @classmethod
@@ -99,7 +107,11 @@ class Recognizer:
             matcher = ViewMatcher.load(Path(path) / card.matcher_file)
             if matcher.classes != card.classes:
                 raise ModelError("matcher classes differ from the model card's")
-        return cls(card, voter, matcher)
+        negatives = None
+        neg = (card.raw.get("openset") or {}).get("negatives") or {}
+        if matcher is not None and neg.get("file"):
+            negatives = ReferenceViews.load(Path(path) / str(neg["file"]))
+        return cls(card, voter, matcher, negatives)
 
     def warm_up(self) -> None:
         """Load (or JIT-compile) the ESF kernels and run the ONNX session once, before serving."""
@@ -131,7 +143,8 @@ class Recognizer:
 
         One ESF pass gives both the voter's descriptor (the L1-normalised sum of the groups,
         identical to `esf`) and the descriptor set whose distance to the chosen class's
-        training views is the answer's `novelty` (when the model has a matcher)."""
+        training views is the answer's `novelty` (when the model has a matcher), and the
+        distance to the nearest non-known view its `ref_distance` (with open-set negatives)."""
         pts = self._checked(points)
         t0 = time.perf_counter()
         raw = self._descriptor(esf_set, pts, groups=GROUPS, raw=True).astype(np.float64)
@@ -140,10 +153,15 @@ class Recognizer:
         t1 = time.perf_counter()
         v = self.voter.vote(voter_features(d[None, :]))
         w = int(v.winner[0])
-        novelty = math.nan
+        novelty = ref = math.nan
         if self.matcher is not None:
             sets = (raw / raw.sum(axis=1, keepdims=True)).astype(np.float32)
-            novelty = self.matcher.class_distance(sets, w)
+            if self.negatives is None:
+                novelty = self.matcher.class_distance(sets, w)
+            else:
+                dist = self.matcher.class_distances(sets)
+                novelty = float(dist[w])
+                ref = min(float(dist[self._other_k]), self.negatives.min_distance(sets))
         t2 = time.perf_counter()
         return ViewAnswer(
             label=self.classes[w],
@@ -155,6 +173,7 @@ class Recognizer:
             ms={"esf": (t1 - t0) * 1e3, "classifier": (t2 - t1) * 1e3},
             decision_margin=float(v.min_decision[0]) if v.min_decision is not None else 0.0,
             novelty=novelty,
+            ref_distance=ref,
         )
 
     def match_view(self, points: np.ndarray, view: int = 0) -> ViewAnswer:

@@ -162,3 +162,88 @@ def test_universe_rule_holds() -> None:
     table = SynonymTable()
     assert not [f.name for f in fams if table.lookup(f.name) in known]
     assert any("synonym" in why for why in EXCLUDED.values())
+
+
+def test_p_values_equal_crepes_unsmoothed_p() -> None:
+    from crepes import ConformalClassifier
+
+    from edge_server.recognition.openset import _p
+
+    rng = np.random.default_rng(5)
+    cal = np.round(rng.gamma(2.0, 0.1, 300), 2)  # ties on purpose
+    test = np.concatenate([np.round(rng.gamma(2.0, 0.1, 200), 2), cal[:20], [0.0, 9.0]])
+    ref = ConformalClassifier().fit(cal).predict_p(test[:, None], smoothing=False)[:, 0]
+    ours = np.array([_p(np.sort(cal), float(x)) for x in test])
+    assert np.allclose(ours, ref)
+
+
+def test_ratio_score_and_voter_p_make_a_view_doubtful() -> None:
+    from edge_server.recognition.openset import shape_score
+
+    # ratio calibration: known views are 0.2..0.5 as far from their class as from any negative
+    cal = Calibration(CLASSES, "other", {0: np.linspace(0.2, 0.5, 11)}, 0.1, True, "ratio",
+                      np.linspace(-2.0, -1.0, 11))  # fmt: skip
+    near_neg = ViewAnswer("mug", 1.0, (), 2.0, 500, 0, decision_margin=1.5,
+                          novelty=0.2, ref_distance=0.1)  # fmt: skip
+    assert shape_score(near_neg, "ratio") == pytest.approx(2.0)
+    assert shape_score(near_neg, "novelty") == pytest.approx(0.2)
+    assert cal.p_view(near_neg) == pytest.approx(1 / 12)  # nearer a negative than its class
+    typical = dataclasses.replace(near_neg, ref_distance=0.6)  # ratio 1/3
+    assert cal.p_view(typical) == pytest.approx(7 / 12)  # shape and voter p both 7/12
+    # the voter's p: a weak winning decision (nonconformity 0.1 above every calibration one)
+    weak = dataclasses.replace(typical, decision_margin=-0.1)
+    assert cal.p_view(weak) == pytest.approx(1 / 12)  # min(shape p, voter p)
+    assert cal.p_view(dataclasses.replace(typical, ref_distance=math.nan)) == 0.0
+    assert cal.p_view(dataclasses.replace(typical, label="other")) == 0.5
+    with pytest.raises(ModelError):
+        Calibration(CLASSES, "other", {}, 0.1, True, "softmax")
+
+
+def test_reference_views_round_trip_and_nearest_distance(tmp_path: Path) -> None:
+    from edge_server.recognition.matcher import ReferenceViews, set_stats
+
+    rng = np.random.default_rng(1)
+    sets = rng.dirichlet(np.ones(640), size=(6, 4)).astype(np.float32)
+    stats = [set_stats(s) for s in sets]
+    refs = ReferenceViews(np.stack([c for c, _ in stats]), np.stack([s for _, s in stats]))
+    refs.save(tmp_path / "neg.npz")
+    back = ReferenceViews.load(tmp_path / "neg.npz")
+    assert len(back) == 6
+    assert back.min_distance(sets[2]) == pytest.approx(0.0, abs=0.02)  # uint8 sqrt scale
+    far = rng.dirichlet(np.ones(640) * 0.05, size=4).astype(np.float32)
+    assert back.min_distance(far) > 0.5
+    with pytest.raises(ModelError):
+        ReferenceViews.load(tmp_path / "missing.npz")
+
+
+def test_shipped_model_computes_the_reference_distance() -> None:
+    from edge_server.recognition import Recognizer
+    from edge_server.recognition.esf import esf_set
+
+    rec = Recognizer.from_model_dir(MODEL)
+    assert rec.negatives is not None and rec.matcher is not None and len(rec.negatives) > 1000
+    conf = Confidence.from_model_dir(MODEL)
+    assert conf.calibration is not None and conf.calibration.score == "ratio"
+    assert conf.calibration.voter_scores is not None
+    pts = np.random.default_rng(3).normal(size=(800, 3)) * (0.1, 0.05, 0.02)
+    a = rec.classify_view(pts)
+    s = esf_set(pts, seed=0, groups=4)
+    other = float(rec.matcher.class_distances(s)[rec.classes.index("other")])
+    assert a.ref_distance == pytest.approx(min(other, rec.negatives.min_distance(s)), rel=1e-5)
+    assert 0.0 <= conf.calibration.p_view(a) <= 1.0
+
+
+def test_negative_universe_is_outside_training_dev_and_evaluation() -> None:
+    from edge_server.training.dataset import plan
+    from edge_server.training.negatives import RANDOM_URDFS, plan_negatives
+
+    jobs = plan_negatives()
+    urdfs = {j.instance for j in jobs if j.cls == "other"}
+    assert urdfs == set(RANDOM_URDFS)
+    # the training and held-out random_urdfs and the development set (300-339) are not among
+    # them; the evaluation universe has no random_urdf at all
+    used = {j.instance % 1000 for j in plan() if j.source == "random_urdfs"}
+    assert used and not urdfs & (used | set(range(300, 340)))
+    assert not any("random_urdfs" in f.path for f in families())
+    assert {j.path for j in jobs if j.source == "S"} == {"hull", "superellipsoid", "prism",
+                                                         "compound", "tube"}  # fmt: skip
