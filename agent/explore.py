@@ -19,8 +19,9 @@ here on a loaded x86 core):
   (8-connected, cost 1 / √2 per step, unknown × `unknown_cost`), a Dijkstra on a bucketed queue;
   paths are shortened by line of sight over traversable cells.
 - `next_goal()`: the reachable frontier cluster with the least path cost minus a size bonus —
-  standing at its cell nearest the cluster's centroid and turning through 360° shows the unknown
-  beyond. None when no frontier is left (the room is covered).
+  standing within 1 m of it, at the usable cell nearest the cluster's centroid, and turning
+  through 360° shows the unknown beyond. None when no frontier is left (the room is covered) or
+  none can be reached from a new spot.
 """
 
 from __future__ import annotations
@@ -279,25 +280,46 @@ class ExploreGrid:
             return None
         return self.path_from(prev, g, trav), float(dist[g])
 
-    def next_goal(self, here: XY, size_bonus_m: float = 0.02) -> FrontierGoal | None:
-        """The frontier to survey next (see the module doc), or None when none is reachable."""
+    def next_goal(
+        self,
+        here: XY,
+        size_bonus_m: float = 0.02,
+        reach_m: float = 1.0,
+        visited: tuple[XY, ...] = (),
+    ) -> FrontierGoal | None:
+        """The frontier to survey next (see the module doc), or None when none is reachable.
+
+        The robot need not stand on the frontier: any traversable, reachable cell within
+        `reach_m` of the cluster will do (the camera sees 0.6-2.5 m ahead), the one nearest the
+        cluster's centroid — so frontiers hugging a wall or an object still get a goal. A goal
+        within 0.5 m of a station already turned at (`visited`) or of the robot is not chosen
+        again: what a turn there could show, it showed."""
         fronts = self.frontiers()
         if not fronts:
             return None
         trav = self.traversable()
         dist, prev = self.distances(here, trav)
+        usable = np.isfinite(dist) & trav
+        k = max(1, round(reach_m / self.res))
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
+        rows_all, cols_all = np.mgrid[: self.n, : self.n]
+        done = [self.cell(*here), *(self.cell(*v) for v in visited)]
+        near_done = np.zeros_like(usable)
+        r_done = round(0.5 / self.res)
+        for r0, c0 in done:
+            near_done[max(r0 - r_done, 0) : r0 + r_done + 1,
+                      max(c0 - r_done, 0) : c0 + r_done + 1] = True  # fmt: skip
         best: tuple[float, tuple[int, int], int] | None = None
-        here_rc = self.cell(*here)
         for rows, cols in fronts:
-            ok = np.isfinite(dist[rows, cols]) & trav[rows, cols]
-            if not ok.any():
+            mask = np.zeros((self.n, self.n), np.uint8)
+            mask[rows, cols] = 1
+            cand = (cv2.dilate(mask, kernel) > 0) & usable & ~near_done
+            if not cand.any():
                 continue
-            rr, cc = rows[ok], cols[ok]
-            cr, cx = rows.mean(), cols.mean()
-            k = int(np.argmin((rr - cr) ** 2 + (cc - cx) ** 2))
-            rc = (int(rr[k]), int(cc[k]))
-            if max(abs(rc[0] - here_rc[0]), abs(rc[1] - here_rc[1])) * self.res < 0.3:
-                continue  # already standing there: the turn just done saw what it could
+            cr, cc = rows.mean(), cols.mean()
+            d2 = np.where(cand, (rows_all - cr) ** 2 + (cols_all - cc) ** 2, np.inf)
+            flat = int(np.argmin(d2))
+            rc = (flat // self.n, flat % self.n)
             score = float(dist[rc]) - size_bonus_m * len(rows)
             if best is None or score < best[0]:
                 best = (score, rc, len(rows))

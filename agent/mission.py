@@ -276,6 +276,7 @@ class Mission:
         reached is marked so that it is not chosen again."""
         ex = self.cfg.explore
         stations = 0
+        visited: list[tuple[float, float]] = []
         why = "no frontier left"
         while True:
             if stations >= ex.max_stations:
@@ -285,7 +286,7 @@ class Mission:
                 why = f"budget {ex.budget_s:.0f} s spent"
                 break
             here = self.base.pose()
-            goal = self.grid.next_goal((here[0], here[1]))
+            goal = self.grid.next_goal((here[0], here[1]), visited=tuple(visited))
             if goal is None:
                 break
             self.state = f"exploring: station {stations + 1} ({goal.x:.1f}, {goal.y:.1f})"
@@ -295,10 +296,11 @@ class Mission:
             )  # fmt: skip
             if not self._follow(goal.path, "explore"):
                 self.counters["explore_failed_goals"] += 1
-                self.grid.mark_blocked(goal.x, goal.y, 0.15)
+                visited.append((goal.x, goal.y))  # not chosen again
                 continue
             stations += 1
             self.counters["explore_stations"] += 1
+            visited.append((goal.x, goal.y))
             self._turn(found)
         log.info(
             "explore: done after %d stations (%s); %.1f m2 known, %d candidates seen",

@@ -5,8 +5,14 @@ the simulated camera over its socket, the emulated bumper, a memq:// bus with th
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import random
+import re
+import socket
+import subprocess
+import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -14,27 +20,15 @@ from typing import Any
 import numpy as np
 import pytest
 
-from agent.config import (
-    AgentConfig,
-    BaseConfig,
-    CameraConfig,
-    ExploreConfig,
-    LinkConfig,
-    SurveyConfig,
-)
-from agent.devices import Create2Base
 from agent.explore import ExploreGrid
-from agent.link import EdgeLink
-from agent.messages import Stamper
-from agent.mission import Mission
 from agent.scan import Scan
 from agent.survey import path_length, tour_order
-from firmware_bridge.oi.driver import Create2
 from lcmtypes.transport import Bus
-from tests.agent.receiver import StandInEdge
+from tests.agent.receiver import Pump, StandInEdge
 from tests.deps import require
 
-SCALE = 8.0
+ROOT = Path(__file__).resolve().parents[2]
+SCALE = 4.0  # the demo's: x8 loses objects under load (docs/missions.md)
 ROOM_SEED = 25  # 5.6 m x 5.0 m, L-shaped, one side table, six objects
 
 
@@ -109,59 +103,100 @@ def test_tour_is_a_permutation_no_longer_than_nearest_neighbour_and_fixes_a_bad_
     assert path_length(tour_order(start, cost), start, cost) < path_length(greedy, start, cost)
 
 
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
 @pytest.fixture
 def room(tmp_path: Path) -> Iterator[dict[str, Any]]:
+    """The emulated robot in its own process on a generated room (as in the demo), the LCM hub
+    (tcpq://) and the stand-in edge in this process; the agent runs as its own process too
+    (a driver in pytest's process lost its serial stream under load)."""
     require("open3d", "sim")
-    from firmware_bridge.camera.remote import RemoteCamera
     from firmware_bridge.sim.generate import generate
-    from firmware_bridge.sim.robot import EmulatedRobot
+    from lcmtypes.transport import ensure_hub
 
-    world = generate(ROOM_SEED)
-    robot = EmulatedRobot(
-        world, f"unix:{tmp_path / 'cam.sock'}", time_scale=SCALE, rate_hz=None, seed=3
-    )
-    info = robot.start()
-    driver = Create2(info["serial"], time_scale=SCALE)
-    driver.connect()
-    camera = RemoteCamera(info["camera"])
-    bus = Bus("memq://")
+    url = f"tcpq://127.0.0.1:{_free_port()}"
+    hub = ensure_hub(url)
+    ready = tmp_path / "robot.json"
+    log = open(tmp_path / "robot.log", "w")  # noqa: SIM115 - the child writes it
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "firmware_bridge.sim.robot", "--generate", str(ROOM_SEED),
+         "--camera", f"unix:{tmp_path / 'cam.sock'}", "--time-scale", str(SCALE),
+         "--rate", "0", "--seed", "3", "--ready-file", str(ready)],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=log, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 120
+    while not (ready.exists() and ready.stat().st_size) and time.monotonic() < deadline:
+        assert proc.poll() is None, (tmp_path / "robot.log").read_text()
+        time.sleep(0.1)
+    info = json.loads(ready.read_text())
+    bus = Bus(url)
     edge = StandInEdge(bus)
-    yield {"world": world, "robot": robot, "base": Create2Base(driver), "camera": camera,
-           "bus": bus, "edge": edge, "camera_address": info["camera"]}  # fmt: skip
-    camera.close()
-    driver.close()
+    pump = Pump(bus)
+    pump.start()
+    cfg = tmp_path / "agent.toml"
+    cfg.write_text(f"""
+[agent]
+robot_id = "explorer"
+lcm_url = "{url}"
+[base]
+port = "{info["serial"]}"
+time_scale = {SCALE}
+settle_s = 0.0
+[camera]
+kind = "remote"
+address = "{info["camera"]}"
+[survey]
+steps = 8
+[explore]
+enabled = true
+budget_s = 1500.0
+max_stations = 25
+[viewpoints]
+angles_deg = [0.0]
+[link]
+result_timeout_s = 5.0
+""")
+    yield {"world": generate(ROOM_SEED), "edge": edge, "cfg": cfg, "log": tmp_path / "robot.log"}
+    pump.stop()
     bus.close()
-    robot.stop()
+    proc.terminate()
+    proc.wait(timeout=30)
+    log.close()
+    if hub is not None:
+        hub.stop()
 
 
 def test_mission_explores_a_generated_room_without_survey_spots(room: dict[str, Any]) -> None:
     world = room["world"]
     assert world.survey == ()
-    cfg = AgentConfig(
-        base=BaseConfig(time_scale=SCALE, settle_s=0.0, move_timeout_s=40.0),
-        camera=CameraConfig(kind="remote", address=room["camera_address"]),
-        survey=SurveyConfig(steps=8),
-        explore=ExploreConfig(enabled=True, budget_s=1500.0, max_stations=25),
-        link=LinkConfig(result_timeout_s=5.0),
-    )
-    link = EdgeLink(room["bus"], Stamper("explorer"), cfg.link)
-    m = Mission(cfg, room["base"], room["camera"], link, Stamper("explorer"))
-    cands = m.survey()
-    stations = m.counters["explore_stations"]
-    assert stations >= 2, m.counters
-    # the floor the robot can stand on was seen (the L's cut-out corner and tables excluded)
-    sx, sy, sth = world.start
+    run = subprocess.run(
+        [sys.executable, "-m", "agent.daemon", "--config", str(room["cfg"]), "--once"],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    log = run.stderr
+    assert run.returncode == 0, log[-3000:]
+    done = re.search(r"explore: done after (\d+) stations \((.*?)\); ([\d.]+) m2 known", log)
+    assert done is not None, log[-3000:]
+    stations, known = int(done.group(1)), float(done.group(3))
+    assert stations >= 2, log[-3000:]
+    # the floor the robot can stand on was seen (less the L's cut-out corner)
     area = world.size_x * world.size_y - sum(b.length * b.thickness for b in world.walls)
-    assert m.grid.known_area_m2() >= 0.8 * area, (m.grid.known_area_m2(), area)
-    # the grid's odometry frame: its origin is the start pose; objects seen where they stand
+    assert known >= 0.8 * area, (known, area)
+    # the objects it found and viewed are the world's (odometry frame: origin at the start)
+    sx, sy, sth = world.start
     c, s = math.cos(sth), math.sin(sth)
+    viewed = [v.object_xyz for v in room["edge"].views]
     floor = [p for p in world.objects if p.on == "floor"]
     found = 0
     for p in floor:
         dx, dy = p.x - sx, p.y - sy
         ox, oy = c * dx + s * dy, -s * dx + c * dy
-        found += any(math.hypot(q.xyz[0] - ox, q.xyz[1] - oy) < 0.35 for q in cands)
-    assert found >= len(floor) - 1, (found, len(floor), [q.xyz for q in cands])
-    # bumps (if any) were counted and left on the robot's grid; the mission went on
-    if room["robot"].contacts:
-        assert m.counters["motion_failures"] >= 1
+        found += any(math.hypot(q[0] - ox, q[1] - oy) < 0.35 for q in viewed)
+    assert found >= len(floor) - 1, (found, len(floor), viewed, log[-2000:])
+    # a bump (if any) was a motion failure the mission survived
+    if "emulated robot: bumper" in room["log"].read_text():
+        assert "failed" in log
