@@ -125,6 +125,7 @@ class Retrainer:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._last_fit = time.monotonic()
+        self._drop_stale_active()
         self._fitted_n = self._active_report().get("n_exemplars", 0)
         self._fitted_labels = self._active_learned()
         self.current_dir = self._active_path()
@@ -140,6 +141,34 @@ class Retrainer:
             self._point_current(self.current_dir)
 
     # ---- state --------------------------------------------------------------------------------
+    def _base_sha(self) -> str | None:
+        sha = self.base.card.raw.get("voter", {}).get("sha256")
+        return str(sha) if sha else None
+
+    def _drop_stale_active(self) -> None:
+        """An active retrained model fitted on another base model (the base was replaced, e.g.
+        by `robocloud train --meshes` re-pointing the model link: docs/byo.md) lacks what the
+        new base knows: make the base active again; the next refit starts from it."""
+        a = self._active()
+        if a is None:
+            return
+        rep = a["report"]
+        fitted_on = rep.get("base_voter_sha256")
+        classes = list(rep.get("classes", []))
+        stale = (fitted_on is not None and fitted_on != self._base_sha()) or (
+            classes[: len(self.base.classes)] != list(self.base.classes)
+        )
+        if not stale:
+            return
+        log.warning(
+            "retrain: the active model %s was fitted on another base model than %s: "
+            "the base model is active again (refit follows)", a["path"], self.base_dir,
+        )  # fmt: skip
+        self.kb.store.activate_model(None, kind="base-changed")
+        link = self.root / "current"
+        if link.is_symlink():
+            link.unlink()
+
     def _active(self) -> dict[str, Any] | None:
         return next((m for m in self.kb.store.models() if m["active"]), None)
 
@@ -278,6 +307,7 @@ class Retrainer:
                 "known_accuracy_active": acc_cur, "classes": list(classes),
                 "n_exemplars": n_ex, "n_train_views": len(y),
                 "n_held_out": len(ho_names), "seconds": round(time.perf_counter() - t0, 2),
+                "base_voter_sha256": self._base_sha(),
             }  # fmt: skip
             final = self.root / (f"m{number:04d}" if swap else f"rejected-m{number:04d}")
             shutil.rmtree(final, ignore_errors=True)

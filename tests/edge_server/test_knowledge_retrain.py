@@ -132,3 +132,34 @@ def test_config_is_validated() -> None:
         RetrainConfig(min_new_exemplars=0)
     with pytest.raises(KnowledgeError):
         RetrainConfig(tolerance=2.0)
+
+
+def test_a_replaced_base_model_retires_the_active_retrained_one(tmp_path: Path) -> None:
+    """`robocloud train --meshes` re-points the base (model link) at a model with more classes:
+    the retrained model fitted on the old base must not stay active at the next start."""
+    from edge_server.training.export import fit_matcher, fit_voter, write_model_dir
+
+    kb = make(tmp_path)
+    teach(kb, "torus", 3)
+    rt = Retrainer(kb, ks.model_dir(), tmp_path / "models",
+                   RetrainConfig(tolerance=0.05), held_out=base_held_out())  # fmt: skip
+    assert rt.retrain_now()["swapped"] and rt.current_dir.name == "m0001"
+    sets, labels = ks.training()
+    extra = np.stack(ks.views("cone", 900))
+    classes = (*ks.KNOWN, "cone")
+    all_sets = np.concatenate([sets, extra])
+    y = np.concatenate([labels, np.full(len(extra), len(ks.KNOWN))])
+    esf = all_sets.mean(axis=1)
+    new_base = tmp_path / "new_base"
+    write_model_dir(new_base, fit_voter(esf, y, 10.0, "scale"), fit_matcher(all_sets, y, classes,
+                    0.0), classes, "other", 0, (voter_features(esf), y), {})  # fmt: skip
+    rt2 = Retrainer(kb, new_base, tmp_path / "models", RetrainConfig(tolerance=0.05),
+                    held_out=base_held_out())  # fmt: skip
+    assert rt2.current_dir == new_base and rt2.current is rt2.base
+    assert not (tmp_path / "models" / "current").is_symlink()
+    assert not any(m["active"] for m in kb.store.models())
+    assert rt2.due()  # the learned label is refitted on the new base
+    rep = rt2.retrain_now()
+    assert rep["swapped"] and rep["classes"] == [*classes, "torus"], rep
+    assert rep["base_voter_sha256"] == rt2.base.card.raw["voter"]["sha256"]
+    kb.close()
