@@ -145,6 +145,12 @@ def scan_msg(header: header_t, pose: Pose, scan: Scan, sensor_xy: tuple[float, f
     m.range_max = float(scan.range_max)
     m.ranges = [float(v) for v in scan.ranges]
     m.n_ranges = len(m.ranges)
+    m.sensor_z, m.top_slope = float(scan.sensor_z), float(scan.top_slope)
+    n = m.n_ranges  # counts from the data: a missing array is sent as zeros
+    m.heights = [float(v) for v in scan.heights] if scan.heights is not None else [0.0] * n
+    m.extents = [float(v) for v in scan.extents] if scan.extents is not None else [0.0] * n
+    if len(m.heights) != n or len(m.extents) != n:
+        raise ValueError(f"scan has {n} ranges, {len(m.heights)} heights, {len(m.extents)} extents")
     return m
 
 

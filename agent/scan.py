@@ -22,7 +22,10 @@ import numpy as np
 import numpy.typing as npt
 
 from agent.config import ScanConfig
-from firmware_bridge.camera.base import Frame
+from firmware_bridge.camera.base import Frame, Intrinsics
+
+FRONT_GAP_M = 0.15  # a gap this long along a bin ends the nearest obstacle's front
+MAX_EXTENT_M = 1.0  # the deepest front reported
 
 
 @dataclass(frozen=True)
@@ -36,6 +39,14 @@ class Scan:
     range_min: float
     range_max: float
     ranges: npt.NDArray[np.float32]
+    # the column model (see the module docstring): camera height above the floor (m), slope of
+    # the band's upper view limit (seen up to sensor_z - d * top_slope at horizontal distance d),
+    # per positive range the height of its obstacle's lowest point (m; 0 otherwise)
+    sensor_z: float = 0.0
+    top_slope: float = 0.0
+    heights: npt.NDArray[np.float32] | None = None
+    # per positive range the depth of its obstacle's front along the bin (m; 0 otherwise)
+    extents: npt.NDArray[np.float32] | None = None
 
 
 def depth_scan(frame: Frame, config: ScanConfig | None = None) -> Scan:
@@ -52,11 +63,15 @@ def depth_scan(frame: Frame, config: ScanConfig | None = None) -> Scan:
     z = np.asarray(frame.depth[r0:r1:s, ::s], dtype=np.float64)
     v, u = np.mgrid[r0:r1:s, 0 : frame.depth.shape[1] : s]
     ok = np.isfinite(z) & (z > 0)
+    t = frame.mount.base_from_camera()
+    sensor_z, top_slope = float(t[2, 3]), _top_slope(t, intr, r0)
+    heights = np.zeros(cfg.n_bins, dtype=np.float32)
+    extents = np.zeros(cfg.n_bins, dtype=np.float32)
     if not ok.any():
-        return Scan(-half_fov + inc / 2, inc, 0.0, cfg.range_max_m, ranges)
+        return Scan(-half_fov + inc / 2, inc, 0.0, cfg.range_max_m, ranges, sensor_z,
+                    top_slope, heights, extents)  # fmt: skip
     z = z[ok]
     pc = np.stack([(u[ok] - intr.cx) / intr.fx * z, (v[ok] - intr.cy) / intr.fy * z, z], axis=1)
-    t = frame.mount.base_from_camera()
     pb = pc @ t[:3, :3].T + t[:3, 3]
     rng_all = np.hypot(pb[:, 0], pb[:, 1])
     b_all = np.floor((np.arctan2(pb[:, 1], pb[:, 0]) + half_fov) / inc).astype(np.int64)
@@ -66,10 +81,46 @@ def depth_scan(frame: Frame, config: ScanConfig | None = None) -> Scan:
         best = np.full(cfg.n_bins, np.inf)
         np.minimum.at(best, b_all[obst], rng_all[obst])
         ranges = np.where(np.isfinite(best), best, 0.0).astype(np.float32)
+        extents, heights = _front(b_all[obst], rng_all[obst], pb[obst, 2], cfg.n_bins)
     if cfg.floor_free:
         floor = in_fov & (np.abs(pb[:, 2]) < cfg.min_height_m)
         if floor.any():
             far = np.zeros(cfg.n_bins)
             np.maximum.at(far, b_all[floor], rng_all[floor])
             ranges = np.where((ranges == 0) & (far > 0), -far, ranges).astype(np.float32)
-    return Scan(-half_fov + inc / 2, inc, 0.0, cfg.range_max_m, ranges)
+    return Scan(-half_fov + inc / 2, inc, 0.0, cfg.range_max_m, ranges, sensor_z, top_slope,
+                heights, extents)  # fmt: skip
+
+
+def _front(
+    b: npt.NDArray[np.int64], r: npt.NDArray[np.float64], z: npt.NDArray[np.float64], n: int
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+    """Per bin the nearest obstacle's front: (its depth along the bin, m — the obstacle points
+    from the nearest one on, without a gap over FRONT_GAP_M, up to MAX_EXTENT_M — and the height
+    of its lowest point, m). A table top seen from above is as deep as the part of it in view;
+    a wall's face has no depth."""
+    order = np.lexsort((r, b))
+    b, r, z = b[order], r[order], z[order]
+    new_bin = np.r_[True, b[1:] != b[:-1]]
+    gid = np.cumsum(new_bin | np.r_[True, np.diff(r) > FRONT_GAP_M])
+    first = np.zeros(n, dtype=np.int64)
+    first[b[new_bin]] = gid[new_bin]
+    near = np.zeros(n)
+    near[b[new_bin]] = r[new_bin]
+    front = (gid == first[b]) & (r - near[b] <= MAX_EXTENT_M)
+    far, low = near.copy(), np.full(n, np.inf)
+    np.maximum.at(far, b[front], r[front])
+    np.minimum.at(low, b[front], z[front])
+    extents = (far - near).astype(np.float32)
+    return extents, np.where(np.isfinite(low), low, 0.0).astype(np.float32)
+
+
+def _top_slope(t: npt.NDArray[np.float64], intr: Intrinsics, row: int) -> float:
+    """tan of the angle below the horizon of the band's upper edge (image row `row`'s top), the
+    steepest over the row's width: the column at horizontal distance d was seen up to
+    height - d * slope (a conservative bound; negative when the view reaches above the horizon)."""
+    us = np.linspace(-0.5, intr.width - 0.5, 9)
+    top = np.full_like(us, (row - 0.5 - intr.cy) / intr.fy)
+    rays = np.stack([(us - intr.cx) / intr.fx, top, np.ones_like(us)])
+    d = t[:3, :3] @ rays
+    return float(np.max(-d[2] / np.hypot(d[0], d[1])))

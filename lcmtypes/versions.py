@@ -38,6 +38,11 @@ HISTORY: dict[int, dict[str, int]] = {
         "status_t": 0x6E84BC27D091EA07,
         "map_object_t": 0xB8F5AB4FAB9351A0,
     },
+    # revision 3 changed scan_t only (the column model); the other types kept revision 2's
+    # fingerprints, so a revision-2 peer's other messages decode and are refused by their header
+    2: {
+        "scan_t": 0x0E04FFB31FB42407,
+    },
 }
 _BY_FINGERPRINT: dict[int, tuple[int, str]] = {
     fp: (rev, name) for rev, types in HISTORY.items() for name, fp in types.items()

@@ -28,12 +28,14 @@ from edge_server.cloud.gate import (
     Resolved,
     Route,
 )
+from edge_server.cloud.privacy import blur_jpeg
 from edge_server.daemon.config import EdgeConfig
 from edge_server.daemon.fairqueue import FairQueue
 from edge_server.daemon.requests import Ack, Request, RequestTable
 from edge_server.daemon.worker import ViewOutcome, detect_image, recognise
 from edge_server.errors import EdgeError, WorkerPoolError
 from edge_server.http.metrics import Registry
+from edge_server.map.crops import Crop
 from edge_server.map.localisation import CameraModel, Pose2D, camera_to_map
 from edge_server.map.service import MapService
 from edge_server.map.wire import map_object_msg
@@ -586,8 +588,10 @@ class EdgeService:
         # result says whether it is (MAP_STORED) or the write failed (MAP_FAILED)
         res.map_status = rc.result_t.MAP_NONE
         if positions and res.error_code == rc.result_t.ERROR_NONE:
-            failure = await self._record(robot, request_id, res, positions)
+            failure, inst = await self._record(robot, request_id, res, positions)
             res.map_status = rc.result_t.MAP_FAILED if failure else rc.result_t.MAP_STORED
+            if inst is not None:
+                await self._keep_crop(inst.instance_id, request_id, res, views.items())
             if failure:
                 res.detail = "; ".join(x for x in (res.detail, f"map: not stored: {failure}") if x)[
                     :500
@@ -697,18 +701,44 @@ class EdgeService:
 
     async def _record(
         self, robot: str, request_id: str, res: Any, views: list[tuple[int, list[float]]]
-    ) -> str:
-        """Store the observation; "" when stored, else what failed (logged and counted)."""
+    ) -> tuple[str, Any]:
+        """Store the observation; ("", its instance) when stored, else (what failed, None)
+        (logged and counted)."""
         try:
-            await self.map.aadd_views(
+            inst, _ = await self.map.aadd_views(
                 robot, self.map.frame_for(robot), res.label, int(res.source),
                 float(res.confidence), views, request_id,
             )  # fmt: skip
         except Exception as exc:  # EdgeError from the store, or anything SQLite raised
             log.error("map: observation of %s not stored: %s", request_id, exc)
             self.counters["map_errors"] += 1
-            return f"{type(exc).__name__}: {exc}"
-        return ""
+            return f"{type(exc).__name__}: {exc}", None
+        return "", inst
+
+    async def _keep_crop(self, instance_id: int, request_id: str, res: Any, views: Any) -> None:
+        """The winning view's crop becomes its map object's latest (memory only, bounded:
+        map/crops.py), face-blurred first when `[cloud.privacy] blur_faces` is on — the same
+        bytes the public cloud would get. A crop that is missing or does not decode is skipped
+        (counted); it never fails the result."""
+        try:
+            with_crop = {int(i): m for i, (_, m) in views if m is not None and m.crop}
+            if not with_crop:
+                return
+            index = int(res.winning_view) if int(res.winning_view) in with_crop else min(with_crop)
+            jpeg = images.jpeg_body(with_crop[index].crop)
+            faces = 0
+            privacy = self.cfg.cloud.privacy
+            if privacy.blur_faces:
+                jpeg, faces = await asyncio.to_thread(blur_jpeg, jpeg, privacy)
+            crop = Crop(instance_id, jpeg, request_id, index, time.time(), faces)
+            if not self.map.set_crop(crop):
+                self.counters["crops_refused"] += 1
+        except (EdgeError, PayloadError) as exc:
+            self.counters["crops_refused"] += 1
+            log.info("request %s: crop not kept for the map page: %s", request_id, exc)
+        except Exception:  # the page's picture must never fail the result
+            self.counters["crops_refused"] += 1
+            log.exception("request %s: keeping the crop failed", request_id)
 
     def on_map_change(self, inst: Any, event: str) -> None:
         """Map listener (runs on the map's writer thread): announce on RC_MAP from the loop."""

@@ -87,7 +87,12 @@ def cell_centres(grid: OccupancyGrid) -> tuple[npt.NDArray[np.float64], npt.NDAr
 def truth_occupied(grid: OccupancyGrid, world: Any) -> BoolA:
     """Cells (the grid's shape) whose centre lies in a wall, a wall block's, a table's or an
     object's footprint."""
-    x, y = cell_centres(grid)
+    return truth_at(*cell_centres(grid), world)
+
+
+def truth_at(x: npt.NDArray[np.float64], y: npt.NDArray[np.float64], world: Any) -> BoolA:
+    """Whether each world-frame point (x, y) lies in a wall, a wall block's, a table's or an
+    object's footprint."""
     hx, hy = world.size_x / 2, world.size_y / 2
     occ: BoolA = (np.abs(x) > hx) | (np.abs(y) > hy)  # walls (0.1 m thick) and beyond
     rects = [(t.x, t.y, t.yaw_rad, t.length, t.depth) for t in world.tables]
@@ -127,9 +132,10 @@ def score(grid: OccupancyGrid, truth: BoolA, seen: BoolA, floor_seen: BoolA) -> 
 
 
 def mission_poses(world: Any, steps: int = 8, radius_m: float = 1.3) -> list[tuple[float, ...]]:
-    """The demo mission's capture poses in the world frame (x, y, heading rad)."""
+    """The demo mission's capture poses in the world frame (x, y, heading rad): a turn at every
+    survey spot (the demo's agent surveys its spots only, not the start), then the viewpoints."""
     out: list[tuple[float, ...]] = []
-    for sx, sy in [world.start[:2], *world.survey]:
+    for sx, sy in world.survey or [world.start[:2]]:
         out += [(sx, sy, 2 * math.pi * k / steps) for k in range(steps)]
     hx, hy = world.size_x / 2 - 0.3, world.size_y / 2 - 0.3
     for o in world.truth():
@@ -169,21 +175,43 @@ def evaluate_views(
     views: Sequence[tuple[tuple[float, ...], Any]],
     thickness_m: float = DEFAULT_THICKNESS_M,
     floor_free: bool = True,
+    column: bool = True,
 ) -> tuple[GridScore, OccupancyGrid]:
     """Scan every frame (the agent's `depth_scan`), integrate at the true pose, score."""
     from agent.config import ScanConfig
     from agent.scan import depth_scan
-    from firmware_bridge.sim.scenes import camera_pose
 
     cfg = ScanConfig(floor_free=floor_free)
     grid = OccupancyGrid(0.05, thickness_m=thickness_m)
-    pts_all, floor_pts = [], []
     for pose, frame in views:
         s = depth_scan(frame, cfg)
+        heights = () if s.heights is None or not column else tuple(float(h) for h in s.heights)
+        extents = () if s.extents is None or not column else tuple(float(e) for e in s.extents)
         grid.integrate(
             Scan(Pose2D(*pose), 0.0, 0.0, s.angle_min, s.angle_increment, s.range_min,
-                 s.range_max, tuple(float(r) for r in s.ranges))
+                 s.range_max, tuple(float(r) for r in s.ranges),
+                 s.sensor_z if column else 0.0, s.top_slope if column else 0.0, heights,
+                 extents)
         )  # fmt: skip
+    allp, floor_pts = seen_points(views, cfg.range_max_m, cfg.max_height_m, cfg.min_height_m)
+    grid._ensure(allp.min(axis=0), allp.max(axis=0))
+    seen = mark(grid, allp)
+    floor_seen = mark(grid, floor_pts)
+    return score(grid, truth_occupied(grid, world), seen, floor_seen), grid
+
+
+def seen_points(
+    views: Sequence[tuple[tuple[float, ...], Any]],
+    range_max_m: float = 4.0,
+    max_height_m: float = 1.8,
+    floor_m: float = 0.05,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """(every depth point up to the scan's range and height, the floor points) as (N, 2) x, y
+    in the frame of the views' poses: what the camera saw."""
+    from firmware_bridge.sim.scenes import camera_pose
+
+    pts_all, floor_pts = [], []
+    for pose, frame in views:
         z = frame.depth[::2, ::2].astype(np.float64)
         v, u = np.mgrid[0 : frame.depth.shape[0] : 2, 0 : frame.depth.shape[1] : 2]
         ok = np.isfinite(z) & (z > 0)
@@ -191,15 +219,11 @@ def evaluate_views(
         pc = np.stack([(u[ok] - i.cx) / i.fx * z[ok], (v[ok] - i.cy) / i.fy * z[ok], z[ok]], 1)
         t = camera_pose((pose[0], pose[1], pose[2]), _mount())
         pw = pc @ t[:3, :3].T + t[:3, 3]
-        near = np.hypot(*(pw[:, :2] - np.asarray(pose[:2])).T) <= cfg.range_max_m
-        pw = pw[near & (pw[:, 2] <= cfg.max_height_m)]
+        near = np.hypot(*(pw[:, :2] - np.asarray(pose[:2])).T) <= range_max_m
+        pw = pw[near & (pw[:, 2] <= max_height_m)]
         pts_all.append(pw[:, :2])
-        floor_pts.append(pw[np.abs(pw[:, 2]) < cfg.min_height_m, :2])
-    allp = np.vstack(pts_all)
-    grid._ensure(allp.min(axis=0), allp.max(axis=0))
-    seen = _mark(grid, allp)
-    floor_seen = _mark(grid, np.vstack(floor_pts))
-    return score(grid, truth_occupied(grid, world), seen, floor_seen), grid
+        floor_pts.append(pw[np.abs(pw[:, 2]) < floor_m, :2])
+    return np.vstack(pts_all), np.vstack(floor_pts)
 
 
 def evaluate(
@@ -208,14 +232,16 @@ def evaluate(
     seed: int = 0,
     thickness_m: float = DEFAULT_THICKNESS_M,
     floor_free: bool = True,
+    column: bool = True,
 ) -> tuple[GridScore, OccupancyGrid, int]:
     """Render, scan, integrate, score; returns (score, grid, frames)."""
     world, views = render_views(world_name, poses, seed)
-    sc, grid = evaluate_views(world, views, thickness_m, floor_free)
+    sc, grid = evaluate_views(world, views, thickness_m, floor_free, column)
     return sc, grid, len(views)
 
 
-def _mark(grid: OccupancyGrid, xy: npt.NDArray[np.float64]) -> BoolA:
+def mark(grid: OccupancyGrid, xy: npt.NDArray[np.float64]) -> BoolA:
+    """The grid's cells holding some of the points xy (N, 2)."""
     m = np.zeros(grid.shape, dtype=bool)
     rc = grid.cells(xy)
     h, w = grid.shape
@@ -230,6 +256,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=5, help="sensor-noise seeds (one run each)")
     ap.add_argument("--thickness", type=float, default=DEFAULT_THICKNESS_M, help="obstacle depth m")
     ap.add_argument("--no-floor-free", action="store_true", help="the old scan: floor bins = 0")
+    ap.add_argument(
+        "--no-column",
+        action="store_true",
+        help="the 2D grid before the column model: scans without heights",
+    )
     ap.add_argument("--json", type=Path, help="write the results here")
     ap.add_argument("--pgm", type=Path, help="write the last run's grid as a PGM here")
     args = ap.parse_args(argv)
@@ -238,8 +269,9 @@ def main(argv: list[str] | None = None) -> int:
     for seed in range(args.seeds):
         t0 = time.perf_counter()
         sc, grid, n = evaluate(
-            args.world, seed=seed, thickness_m=args.thickness, floor_free=not args.no_floor_free
-        )
+            args.world, seed=seed, thickness_m=args.thickness,
+            floor_free=not args.no_floor_free, column=not args.no_column,
+        )  # fmt: skip
         runs.append({"seed": seed, "frames": n, "seconds": round(time.perf_counter() - t0, 2),
                      **{k: (round(v, 4) if isinstance(v, float) else v)
                         for k, v in sc.__dict__.items()}})  # fmt: skip
@@ -251,6 +283,7 @@ def main(argv: list[str] | None = None) -> int:
         "world": args.world,
         "thickness_m": args.thickness,
         "floor_free": not args.no_floor_free,
+        "column": not args.no_column,
         "iou": {"min": min(ious), "median": float(np.median(ious)), "max": max(ious)},
         "free_coverage": {"min": min(free), "median": float(np.median(free)), "max": max(free)},
         "runs": runs,

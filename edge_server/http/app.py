@@ -5,7 +5,8 @@
     GET    /metrics               Prometheus text format (the daemon's Registry)
     GET    /map                   JSON (?frame=NAME, ?grid=0 without grid images, ?observations=1)
     GET    /map.png               PNG of one frame (?frame=NAME; default the first frame)
-    GET    /map/objects/{id}      one instance with every observation
+    GET    /map/objects/{id}      one instance with every observation (and its crop's metadata)
+    GET    /map/objects/{id}/crop bearer token; the instance's latest crop (JPEG, memory only)
     DELETE /map/objects/{id}      bearer token; soft-removes the instance (observations kept)
     POST   /map/reset             bearer token; soft-removes all instances (?frame= one frame)
     GET    /                      the live map page (static/index.html + map.js + map.css)
@@ -168,7 +169,23 @@ async def get_object(request: web.Request) -> web.Response:
     doc["removed"] = inst.removed
     stored = await _off_loop(m.observations, inst.instance_id)
     doc["observations"] = [observation_json(s) for s in stored]
+    crop = m.crops.get(inst.instance_id)
+    doc["crop"] = None if crop is None else {
+        "request_id": crop.request_id, "view_index": crop.view_index, "bytes": len(crop.jpeg),
+        "faces_blurred": crop.faces_blurred, "stamp": crop.stamp,
+    }  # fmt: skip
     return _json(doc)
+
+
+async def get_crop(request: web.Request) -> web.Response:
+    """The latest crop: a picture of the robot's surroundings, so behind the bearer token like
+    every state-changing route (no token configured: 403), never cached by the browser."""
+    check_bearer(request, request.app[TOKEN_KEY])
+    crop = request.app[MAP_KEY].crops.get(_instance_id(request))
+    if crop is None:
+        raise web.HTTPNotFound(text="no crop kept for this instance\n")
+    return web.Response(body=crop.jpeg, content_type="image/jpeg",
+                        headers={"Cache-Control": "no-store"})  # fmt: skip
 
 
 async def delete_object(request: web.Request) -> web.Response:
@@ -223,6 +240,7 @@ def add_routes(
     app.router.add_get("/map", get_map)
     app.router.add_get("/map.png", get_png)
     app.router.add_get("/map/objects/{id}", get_object)
+    app.router.add_get("/map/objects/{id}/crop", get_crop)
     app.router.add_delete("/map/objects/{id}", delete_object)
     app.router.add_post("/map/reset", post_reset)
     app.router.add_get("/", page)

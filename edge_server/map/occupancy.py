@@ -28,6 +28,8 @@ F64 = npt.NDArray[np.float64]
 MAX_BEAMS = 8192
 MAX_RANGE_M = 100.0
 MAX_SENSOR_OFFSET_M = 10.0
+MAX_SLOPE = 100.0
+MAX_EXTENT_M = 2.0
 CHUNK_SAMPLES = 1 << 18
 # ray points per scan (half-cell steps): 2048 beams of 50 m at 5 cm cells; a Kinect-band scan
 # (640 beams, 3.5 m) needs ~90 000
@@ -50,6 +52,16 @@ class Scan:
     range_min: float
     range_max: float
     ranges: tuple[float, ...]
+    # column model (optional; a planar laser leaves them 0 / empty): the sensor's height above
+    # the floor (m), the upper limit of its view (at horizontal distance d it saw up to
+    # sensor_z - d * top_slope m), and per range > 0 the height of the lowest obstacle point
+    # at that range (m, 0 = unknown)
+    sensor_z: float = 0.0
+    top_slope: float = 0.0
+    heights: tuple[float, ...] = ()
+    # per range > 0 the observed depth of its obstacle along the beam (m; 0 = unknown): the
+    # hit occupies range .. range + extent, then the grid's thickness beyond
+    extents: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         head = (self.sensor_x, self.sensor_y, self.angle_min, self.angle_increment)
@@ -63,6 +75,18 @@ class Scan:
             raise ScanError(f"scan has {len(self.ranges)} ranges, need 1..{MAX_BEAMS}")
         if len(self.ranges) > 1 and not 0.0 < abs(self.angle_increment) <= math.pi:
             raise ScanError(f"bad angle increment {self.angle_increment} rad")
+        if not (math.isfinite(self.sensor_z) and 0.0 <= self.sensor_z <= MAX_SENSOR_OFFSET_M):
+            raise ScanError(f"sensor height {self.sensor_z} m outside [0, {MAX_SENSOR_OFFSET_M}]")
+        if not (math.isfinite(self.top_slope) and abs(self.top_slope) <= MAX_SLOPE):
+            raise ScanError(f"top slope {self.top_slope} outside [-{MAX_SLOPE}, {MAX_SLOPE}]")
+        if self.heights and len(self.heights) != len(self.ranges):
+            raise ScanError(f"{len(self.heights)} heights for {len(self.ranges)} ranges")
+        if self.heights and not all(0.0 <= h <= MAX_SENSOR_OFFSET_M for h in self.heights):
+            raise ScanError(f"obstacle heights outside [0, {MAX_SENSOR_OFFSET_M}] m (or NaN)")
+        if self.extents and len(self.extents) != len(self.ranges):
+            raise ScanError(f"{len(self.extents)} extents for {len(self.ranges)} ranges")
+        if self.extents and not all(0.0 <= e <= MAX_EXTENT_M for e in self.extents):
+            raise ScanError(f"obstacle extents outside [0, {MAX_EXTENT_M}] m (or NaN)")
 
     @classmethod
     def from_lcm(cls, msg: Any) -> Scan:
@@ -70,6 +94,10 @@ class Scan:
         ranges = tuple(float(r) for r in msg.ranges)
         if int(msg.n_ranges) != len(ranges):
             raise ScanError(f"n_ranges {msg.n_ranges} != {len(ranges)} ranges")
+        heights = tuple(float(h) for h in msg.heights)
+        extents = tuple(float(e) for e in msg.extents)
+        if len(heights) != len(ranges) or len(extents) != len(ranges):
+            raise ScanError(f"{len(heights)} heights, {len(extents)} extents, {len(ranges)} ranges")
         try:
             pose = Pose2D.from_lcm(msg.pose)
         except Exception as e:
@@ -83,12 +111,16 @@ class Scan:
             float(msg.range_min),
             float(msg.range_max),
             ranges,
+            float(msg.sensor_z),
+            float(msg.top_slope),
+            heights if any(heights) else (),
+            extents if any(extents) else (),
         )
 
 
-def beams(scan: Scan) -> tuple[F64, F64, npt.NDArray[np.bool_]]:
-    """(sensor origin (2,), beam end points (N, 2), hit mask (N,)) in the map frame for the
-    beams that carry information."""
+def beams(scan: Scan) -> tuple[F64, F64, npt.NDArray[np.bool_], F64, F64]:
+    """(sensor origin (2,), beam end points (N, 2), hit mask (N,), obstacle heights (N,) and
+    extents (N,), 0 = unknown) in the map frame for the beams that carry information."""
     raw = np.asarray(scan.ranges, dtype=np.float64)
     ang = scan.angle_min + scan.angle_increment * np.arange(len(raw))
     r = np.abs(raw)  # negative: free floor up to -r, no hit
@@ -96,6 +128,9 @@ def beams(scan: Scan) -> tuple[F64, F64, npt.NDArray[np.bool_]]:
     hit = valid & (raw > 0) & (r < scan.range_max)
     r = np.minimum(np.where(valid, r, 0.0), scan.range_max)[valid]
     ang = ang[valid]
+    n = len(r)
+    heights = np.asarray(scan.heights, dtype=np.float64)[valid] if scan.heights else np.zeros(n)
+    extents = np.asarray(scan.extents, dtype=np.float64)[valid] if scan.extents else np.zeros(n)
     p = scan.pose
     c, s = math.cos(p.theta), math.sin(p.theta)
     origin = np.array(
@@ -103,7 +138,7 @@ def beams(scan: Scan) -> tuple[F64, F64, npt.NDArray[np.bool_]]:
     )
     world = ang + p.theta
     ends = origin + r[:, None] * np.stack((np.cos(world), np.sin(world)), axis=1)
-    return origin, ends, hit[valid]
+    return origin, ends, hit[valid], heights, extents
 
 
 def ray_samples(origin: F64, ends: F64, step: float) -> F64:
@@ -146,6 +181,9 @@ class OccupancyGrid:
         self.thickness_m = float(thickness_m)
         self.origin = (0.0, 0.0)
         self.logodds: npt.NDArray[np.float32] = np.zeros((0, 0), dtype=np.float32)
+        # the column model: per cell the lowest height (m) at which an obstacle was hit while
+        # the cell has been occupied; 0 = no height known (any miss applies)
+        self.obstacle_z: npt.NDArray[np.float32] = np.zeros((0, 0), dtype=np.float32)
         self.n_scans = 0
 
     @property
@@ -158,14 +196,25 @@ class OccupancyGrid:
                           hi=self.hi, max_side=self.max_side, margin_m=self.margin_m,
                           thickness_m=self.thickness_m)  # fmt: skip
         g.origin, g.logodds, g.n_scans = self.origin, self.logodds.copy(), self.n_scans
+        g.obstacle_z = self.obstacle_z.copy()
         return g
 
-    def restore(self, origin: tuple[float, float], logodds: npt.NDArray[np.float32]) -> None:
-        """Replace the content (e.g. from a stored snapshot)."""
+    def restore(
+        self,
+        origin: tuple[float, float],
+        logodds: npt.NDArray[np.float32],
+        obstacle_z: npt.NDArray[np.float32] | None = None,
+    ) -> None:
+        """Replace the content (e.g. from a stored snapshot; without obstacle heights every
+        cell's is unknown)."""
         if logodds.ndim != 2 or max(logodds.shape) > self.max_side:
             raise ScanError(f"bad grid snapshot of shape {logodds.shape}")
+        if obstacle_z is not None and obstacle_z.shape != logodds.shape:
+            raise ScanError(f"obstacle heights {obstacle_z.shape} != grid {logodds.shape}")
         self.origin = (float(origin[0]), float(origin[1]))
         self.logodds = np.clip(logodds.astype(np.float32), self.lo, self.hi)
+        z = np.zeros(logodds.shape, np.float32) if obstacle_z is None else obstacle_z
+        self.obstacle_z = np.clip(np.nan_to_num(z.astype(np.float32)), 0.0, MAX_SENSOR_OFFSET_M)
 
     def _ensure(self, lo_xy: F64, hi_xy: F64) -> None:
         """Grow so that the box [lo_xy, hi_xy] (metres) lies inside, plus a margin."""
@@ -190,10 +239,12 @@ class OccupancyGrid:
                 f"scan would grow the grid to {nw}x{nh} cells (max {self.max_side} a side)"
             )
         grown = np.zeros((nh, nw), dtype=np.float32)
+        grown_z = np.zeros((nh, nw), dtype=np.float32)
         if h and w:
             r0, k0 = int(-c0[1]), int(-c0[0])
             grown[r0 : r0 + h, k0 : k0 + w] = self.logodds
-        self.logodds = grown
+            grown_z[r0 : r0 + h, k0 : k0 + w] = self.obstacle_z
+        self.logodds, self.obstacle_z = grown, grown_z
         self.origin = (float(base[0] + c0[0] * res), float(base[1] + c0[1] * res))
 
     def cells(self, xy: F64) -> npt.NDArray[np.int64]:
@@ -205,8 +256,13 @@ class OccupancyGrid:
 
     def integrate(self, scan: Scan) -> int:
         """Add one scan; returns the number of beams used. Raises ScanError if it reaches beyond
-        the maximum grid size (nothing changes then)."""
-        origin, ends, hit = beams(scan)
+        the maximum grid size (nothing changes then).
+
+        The column model: a scan with a sensor height saw, at horizontal distance d from the
+        sensor, the column up to `sensor_z - d * top_slope`. A miss clears an occupied cell only
+        if it saw up to the height of the cell's lowest obstacle point: the floor seen under a
+        table's top from afar does not clear the top seen from close by."""
+        origin, ends, hit, heights, extents = beams(scan)
         if len(ends) == 0:
             self.n_scans += 1
             return 0
@@ -217,32 +273,54 @@ class OccupancyGrid:
                 f"scan needs {int(per_beam.sum())} ray points at {self.resolution_m} m cells, "
                 f"more than {MAX_SAMPLES}"
             )
-        hits = ends[hit]
-        if self.thickness_m > 0 and len(hits):
-            # the inverse sensor model's obstacle depth: a return occupies the cells up to
-            # thickness_m beyond it along the beam (the far side of a table top seen from above)
+        hits, hit_z = ends[hit], heights[hit]
+        depth = np.maximum(extents[hit], self.thickness_m)
+        if len(hits) and depth.max() > 0:
+            # the obstacle's depth: a return occupies the cells along the beam over the depth
+            # the scan saw (a table top seen from above) and then thickness_m (the inverse
+            # sensor model's obstacle depth: the far side of what was seen from one side)
             d = hits - origin
             u = d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
-            k = np.arange(0.0, self.thickness_m + 1e-9, step)
-            hits = (hits[:, None, :] + u[:, None, :] * k[None, :, None]).reshape(-1, 2)
+            n_k = np.floor(depth / step + 1e-9).astype(np.int64) + 1
+            beam = np.repeat(np.arange(len(hits)), n_k)
+            k = (np.arange(int(n_k.sum())) - np.repeat(np.cumsum(n_k) - n_k, n_k)) * step
+            hits = hits[beam] + u[beam] * k[:, None]
+            hit_z = hit_z[beam]
         pts = np.vstack((origin[None, :], ends, hits))
         self._ensure(pts.min(axis=0), pts.max(axis=0))
         # work on the scan's bounding window only: every ray point lies inside it
         (r0, c0), (r1, c1) = self.cells(np.vstack((pts.min(axis=0), pts.max(axis=0))))
         win = self.logodds[r0 : r1 + 1, c0 : c1 + 1]
-        free = np.zeros(win.shape, dtype=bool)
+        wz = self.obstacle_z[r0 : r1 + 1, c0 : c1 + 1]
+        column = scan.sensor_z > 0
+        # per cell the nearest ray point's distance from the sensor (the best-seen column)
+        near = np.full(win.shape, np.inf)
         # bounded memory: trace at most ~CHUNK_SAMPLES ray points at a time
         cuts = np.arange(1, 1 + int(per_beam.sum() // CHUNK_SAMPLES)) * CHUNK_SAMPLES
         for chunk in np.split(ends, np.searchsorted(np.cumsum(per_beam), cuts)):
             if len(chunk):
-                rc = self.cells(ray_samples(origin, chunk, step))
-                free[rc[:, 0] - r0, rc[:, 1] - c0] = True
+                xy = ray_samples(origin, chunk, step)
+                rc = self.cells(xy) - (r0, c0)
+                if column:
+                    np.minimum.at(near, (rc[:, 0], rc[:, 1]), np.hypot(*(xy - origin).T))
+                else:
+                    near[rc[:, 0], rc[:, 1]] = 0.0
+        free = np.isfinite(near)
+        if column:
+            seen_up_to = scan.sensor_z - near * scan.top_slope
+            free &= (wz <= 0) | (seen_up_to >= wz)
         occ = np.zeros(win.shape, dtype=bool)
-        rc = self.cells(hits)
-        occ[rc[:, 0] - r0, rc[:, 1] - c0] = True
+        low = np.full(win.shape, np.inf)
+        rc = self.cells(hits) - (r0, c0)
+        occ[rc[:, 0], rc[:, 1]] = True
+        np.minimum.at(low, (rc[:, 0], rc[:, 1]), hit_z)
+        # a cell occupied before keeps its lowest obstacle height; a newly occupied one takes
+        # this scan's (0 when the scan has none: any miss clears it again)
+        wz[occ] = np.where(win[occ] > 0, np.minimum(wz[occ], low[occ]), low[occ])
         win[free & ~occ] += self.miss
         win[occ] += self.hit
         np.clip(win, self.lo, self.hi, out=win)
+        wz[win <= 0] = 0.0  # no longer occupied: its height evidence is gone
         self.n_scans += 1
         return len(ends)
 

@@ -27,6 +27,7 @@ from typing import Any, TypeVar
 
 from edge_server.errors import MapError
 from edge_server.map import render
+from edge_server.map.crops import Crop, CropCache
 from edge_server.map.grids import GridLayer
 from edge_server.map.hooks import MapMetrics
 from edge_server.map.localisation import Pose2D
@@ -76,6 +77,8 @@ class MapService:
         self.executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="map-writer")
         self._listeners: list[Listener] = []
         self._robots: dict[str, dict[str, Pose2D]] = {}  # frame -> robot -> last pose (memory)
+        # the latest crop per instance, memory only and bounded (crops.py); the daemon fills it
+        self.crops = CropCache()
         self._m = MapMetrics(metrics)
         self._m.instances(sum(not i.removed for i in self._instances.values()))
         log.info(
@@ -253,6 +256,16 @@ class MapService:
         self._m.scan()
         return used
 
+    def set_crop(self, crop: Crop) -> bool:
+        """Keep `crop` as its live instance's latest (memory only, bounded: crops.py); the
+        revision grows so that the page reloads. False when refused or the instance is gone."""
+        inst = self._instances.get(crop.instance_id)
+        if inst is None or inst.removed or not self.crops.put(crop):
+            return False
+        with self._state_lock:
+            self.revision += 1
+        return True
+
     def save_grids(self) -> None:
         """Snapshot every grid with unsaved scans to the store."""
         with self._write_lock:
@@ -270,6 +283,7 @@ class MapService:
                 self._instances = {**self._instances, inst.instance_id: gone}
                 self.revision += 1
         self._m.instances(sum(not i.removed for i in self._instances.values()))
+        self.crops.drop(gone.instance_id)
         self._notify(gone, "removed")
         return True
 
@@ -291,6 +305,7 @@ class MapService:
                 self.revision += 1
         self._m.instances(sum(not i.removed for i in self._instances.values()))
         for i in ids:
+            self.crops.drop(snap[i].instance_id)
             self._notify(snap[i], "removed")
         return len(ids)
 

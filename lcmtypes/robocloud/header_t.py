@@ -12,7 +12,8 @@ class header_t(object):
     Common header of every RoboCloud message.
     utime is the sender's own clock (microseconds since the Unix epoch); robot and edge clocks are
     NOT synchronised, so no receiver compares it with its own clock. Deadlines travel as durations.
-    Protocol revision 2 (docs/wire.md): `protocol` and `sender_id` added.
+    Protocol revision 2 (docs/wire.md): `protocol` and `sender_id` added. Revision 3: scan_t's
+    column model (sensor_z, top_slope, heights, extents).
     """
 
     __slots__ = ["robot_id", "protocol", "sender_id", "seq", "utime"]
@@ -21,7 +22,7 @@ class header_t(object):
 
     __dimensions__ = [None, None, None, None, None]
 
-    PROTOCOL = 2
+    PROTOCOL = 3
     """ the wire-protocol revision these schemas describe; a receiver refuses other revisions """
 
     def __init__(self):

@@ -15,11 +15,11 @@ class scan_t(object):
     (agent -> edge, channel RC_SCAN): the geometric map's input.
     """
 
-    __slots__ = ["header", "pose", "sensor_x", "sensor_y", "angle_min", "angle_increment", "range_min", "range_max", "n_ranges", "ranges"]
+    __slots__ = ["header", "pose", "sensor_x", "sensor_y", "angle_min", "angle_increment", "range_min", "range_max", "n_ranges", "ranges", "sensor_z", "top_slope", "heights", "extents"]
 
-    __typenames__ = ["lcmtypes.robocloud.header_t", "lcmtypes.robocloud.pose2d_t", "float", "float", "float", "float", "float", "float", "int32_t", "float"]
+    __typenames__ = ["lcmtypes.robocloud.header_t", "lcmtypes.robocloud.pose2d_t", "float", "float", "float", "float", "float", "float", "int32_t", "float", "float", "float", "float", "float"]
 
-    __dimensions__ = [None, None, None, None, None, None, None, None, None, ["n_ranges"]]
+    __dimensions__ = [None, None, None, None, None, None, None, None, None, ["n_ranges"], None, None, ["n_ranges"], ["n_ranges"]]
 
     def __init__(self):
         self.header = lcmtypes.robocloud.header_t()
@@ -62,7 +62,31 @@ class scan_t(object):
         """ LCM Type: int32_t """
         self.ranges = []
         """
-        metres; 0 = no return
+        metres; > 0 the nearest obstacle, < 0 free floor up to -range and no obstacle, 0 = no return
+        LCM Type: float[n_ranges]
+        """
+
+        self.sensor_z = 0.0
+        """
+        the column model (revision 3; a planar laser sends 0 and zeros): the sensor's height above
+        the floor, metres, and the upper limit of its view: at horizontal distance d (m) from the
+        sensor it saw the column up to sensor_z - d * top_slope metres (tan of the limit's angle
+        below the horizon; negative when it reaches above)
+        LCM Type: float
+        """
+
+        self.top_slope = 0.0
+        """ LCM Type: float """
+        self.heights = []
+        """
+        per range > 0: height above the floor of the lowest point of that obstacle, metres
+        (0 = unknown; a miss that saw the column up to it clears it)
+        LCM Type: float[n_ranges]
+        """
+
+        self.extents = []
+        """
+        per range > 0: the obstacle's depth along the beam that the sensor saw, metres (0 = unknown)
         LCM Type: float[n_ranges]
         """
 
@@ -80,6 +104,9 @@ class scan_t(object):
         self.pose._encode_one(buf)
         buf.write(struct.pack(">ffffffi", self.sensor_x, self.sensor_y, self.angle_min, self.angle_increment, self.range_min, self.range_max, self.n_ranges))
         buf.write(struct.pack('>%df' % self.n_ranges, *self.ranges[:self.n_ranges]))
+        buf.write(struct.pack(">ff", self.sensor_z, self.top_slope))
+        buf.write(struct.pack('>%df' % self.n_ranges, *self.heights[:self.n_ranges]))
+        buf.write(struct.pack('>%df' % self.n_ranges, *self.extents[:self.n_ranges]))
 
     @staticmethod
     def decode(data: bytes):
@@ -98,13 +125,16 @@ class scan_t(object):
         self.pose = lcmtypes.robocloud.pose2d_t._decode_one(buf)
         self.sensor_x, self.sensor_y, self.angle_min, self.angle_increment, self.range_min, self.range_max, self.n_ranges = struct.unpack(">ffffffi", buf.read(28))
         self.ranges = struct.unpack('>%df' % self.n_ranges, buf.read(self.n_ranges * 4))
+        self.sensor_z, self.top_slope = struct.unpack(">ff", buf.read(8))
+        self.heights = struct.unpack('>%df' % self.n_ranges, buf.read(self.n_ranges * 4))
+        self.extents = struct.unpack('>%df' % self.n_ranges, buf.read(self.n_ranges * 4))
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if scan_t in parents: return 0
         newparents = parents + [scan_t]
-        tmphash = (0x8c09790d8e97eec2+ lcmtypes.robocloud.header_t._get_hash_recursive(newparents)+ lcmtypes.robocloud.pose2d_t._get_hash_recursive(newparents)) & 0xffffffffffffffff
+        tmphash = (0x1c722c1b1173f0d2+ lcmtypes.robocloud.header_t._get_hash_recursive(newparents)+ lcmtypes.robocloud.pose2d_t._get_hash_recursive(newparents)) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

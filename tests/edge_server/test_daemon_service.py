@@ -7,9 +7,11 @@ import asyncio
 import json
 import os
 import signal
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import aiohttp
 import numpy as np
 import pytest
 
@@ -18,7 +20,7 @@ from edge_server.cloud.simulator.model import LatencyModel
 from edge_server.cloud.simulator.recogniser import DEFAULT_MODEL, OnnxCropRecogniser
 from edge_server.cloud.simulator.state import SimConfig
 from edge_server.training.primitives import primitive_views
-from lcmtypes import channels
+from lcmtypes import channels, images
 from lcmtypes import robocloud as rc
 from lcmtypes.aio import AsyncBridge
 from lcmtypes.transport import Bus
@@ -31,6 +33,8 @@ from tests.edge_server.daemon_support import (
     skipped_view_msg,
     view_msg,
 )
+
+TOKEN = "crop-token"
 
 
 @pytest.fixture(scope="module")
@@ -83,6 +87,12 @@ def test_four_views_one_result_on_the_map(tmp_path: Path, model_dir: Path, hub_u
     async def scenario() -> None:
         async with await _sim(0.05) as (_app, sim_url):
             cfg = edge_config(tmp_path, model_dir, hub_url, sim_url)
+            token_file = tmp_path / "token"
+            token_file.write_text(TOKEN)
+            http_cfg = replace(
+                cfg.http, token_env="ROBOCLOUD_TEST_UNSET", token_file=str(token_file)
+            )
+            cfg = replace(cfg, http=http_cfg)
             async with running(cfg) as port:
                 robot = Robot(hub_url, "r1")
                 robot.bridge.start()
@@ -110,6 +120,21 @@ def test_four_views_one_result_on_the_map(tmp_path: Path, model_dir: Path, hub_u
                 objects = [o for f in body.get("frames", [body]) for o in f.get("objects", [])]
                 assert len(objects) == 1
                 assert objects[0]["n_observations"] == 4  # one observation per view
+                # the winning view's crop is kept for the map page, behind the bearer token
+                oid = objects[0]["id"]
+                detail = json.loads(await get_text(port, f"/map/objects/{oid}"))
+                assert detail["crop"]["request_id"] == "q1"
+                assert detail["crop"]["view_index"] == res.winning_view
+                url = f"http://127.0.0.1:{port}/map/objects/{oid}/crop"
+                async with aiohttp.ClientSession() as http:
+                    async with http.get(url) as r:
+                        assert r.status == 401
+                    auth = {"Authorization": f"Bearer {TOKEN}"}
+                    async with http.get(url, headers=auth) as r:
+                        assert r.status == 200 and r.content_type == "image/jpeg"
+                        got = await r.read()
+                sent = images.jpeg_body(view_msg("r1", "q1", res.winning_view, 4, views[0]).crop)
+                assert got == sent
                 # the public-cloud I/O child dies: /healthz says degraded until a new one is up
                 health = json.loads(await get_text(port, "/healthz"))
                 assert health["state"] == "ready", health

@@ -148,3 +148,40 @@ async def test_object_detail_shows_each_view_and_route_and_no_score_for_cloudsig
     assert f'id="detail" data-id="{mug}"' in dom_m
     assert dom_m.count('<td class="route">edge: mission cloud</td>') == 1
     assert "score 0.87" in dom_m and '<td class="num score">0.87</td>' in dom_m
+
+
+@pytest.mark.asyncio
+async def test_object_detail_shows_its_crop_with_the_token(tmp_path: Path) -> None:
+    """The panel shows the object's latest crop only with the bearer token (passed once in the
+    fragment, then kept in sessionStorage and removed from the address bar); without it, the
+    panel asks for the token and shows no picture."""
+    from edge_server.map.crops import Crop
+
+    m = MapService(tmp_path / "map.db")
+    inst, _ = m.add_observation("r1", "r1", "mug", 0, 0.87, (-1.0, 0.3, 0.1), 2, "m-1", 2.0)
+    bgr = np.zeros((40, 40, 3), np.uint8)
+    bgr[:, :] = (0, 0, 255)  # a red crop
+    jpeg = bytes(cv2.imencode(".jpg", bgr)[1])
+    assert m.set_crop(Crop(inst.instance_id, jpeg, "m-1", 2, 2.0, 0))
+    runner = web.AppRunner(make_http_app(m, Registry(), "tok-3"))
+    await runner.setup()
+    await web.TCPSite(runner, "127.0.0.1", 0).start()
+    base = f"http://127.0.0.1:{runner.addresses[0][1]}/"
+    oid = inst.instance_id
+    try:
+        with_token = (
+            await run_chromium(tmp_path / "c1", f"{base}#object={oid}&token=tok-3", "--dump-dom")
+        ).decode()
+        without = (
+            await run_chromium(tmp_path / "c2", f"{base}#object={oid}", "--dump-dom")
+        ).decode()
+        wrong = (
+            await run_chromium(tmp_path / "c3", f"{base}#object={oid}&token=nope", "--dump-dom")
+        ).decode()
+    finally:
+        await runner.cleanup()
+        m.close()
+    assert 'src="data:image/jpeg;base64,' in with_token
+    assert "crop: request m-1, view 2" in with_token
+    assert 'src="data:image/jpeg' not in without and "needs the bearer token" in without
+    assert 'src="data:image/jpeg' not in wrong and "token refused (HTTP 401)" in wrong

@@ -1,6 +1,8 @@
 """The occupancy grid against a small simulated world's truth (`edge_server.eval.grid`): a
 7 m x 7 m room with one table, a turn in eight headings at two spots. Every frame's floor counts as
-free (the agent's negative floor ranges) and returns occupy the obstacle depth behind them."""
+free (the agent's negative floor ranges), returns occupy the obstacle's seen depth (at least the
+obstacle depth behind them), and the column model keeps the table's top where the floor under it
+was seen from afar."""
 
 from __future__ import annotations
 
@@ -8,6 +10,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from edge_server.eval import grid as grid_eval
 from firmware_bridge.sim.world import load_world
@@ -36,13 +39,17 @@ def test_small_room_grid_matches_the_truth(tmp_path: Path) -> None:
     world, views = grid_eval.render_views(str(path), poses)
     sc, _ = grid_eval.evaluate_views(world, views)
     assert sc.seen_cells > 1000 and sc.truth_occupied_seen > 50
-    # 0.78 here: the floor under the 0.5 m table, seen from afar below its top, reads free
-    assert sc.iou >= 0.7, sc
+    assert sc.iou >= 0.9, sc  # 0.94 here
     assert sc.free_coverage >= 0.8, sc
+    # without the column model (a 2D scan: no heights, no depths) the floor under the 0.5 m
+    # table, seen from afar below its top, clears the top seen from close by: 0.78 here
+    flat, _ = grid_eval.evaluate_views(world, views, column=False)
+    assert flat.iou < sc.iou - 0.1, (flat, sc)
+    assert flat.free_coverage == pytest.approx(sc.free_coverage, abs=0.05), (flat, sc)
     # without the floor's free space (the old scan) the free floor is only the rays to obstacles
-    old, _ = grid_eval.evaluate_views(world, views, floor_free=False, thickness_m=0.0)
+    old, _ = grid_eval.evaluate_views(world, views, floor_free=False, thickness_m=0.0, column=False)
     assert old.free_coverage < sc.free_coverage - 0.3, (old, sc)
-    assert old.iou < sc.iou, (old, sc)
+    assert old.iou < flat.iou, (old, flat)
 
 
 def test_scoring_counts_tolerance_misses_and_false_cells() -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -106,6 +107,7 @@ def test_scan_from_lcm_and_its_checks() -> None:
     msg.angle_min, msg.angle_increment, msg.range_min, msg.range_max = -0.5, 0.01, 0.3, 4.0
     msg.ranges = [2.0] * 101
     msg.n_ranges = 101
+    msg.heights = msg.extents = [0.0] * 101
     scan = Scan.from_lcm(scan_t.decode(msg.encode()))
     assert scan.pose == Pose2D(0.5, 0.0, 0.0) and len(scan.ranges) == 101
     msg.n_ranges = 100
@@ -143,6 +145,7 @@ def test_hostile_scan_messages_are_refused_or_integrated_never_crash(
     msg.sensor_x, msg.angle_min, msg.angle_increment = sx, a0, inc
     msg.range_min, msg.range_max = rmin, rmax
     msg.ranges, msg.n_ranges = ranges, len(ranges)
+    msg.heights = msg.extents = [0.0] * len(ranges)
     g = OccupancyGrid(0.1, max_side=500)
     try:
         g.integrate(Scan.from_lcm(scan_t.decode(msg.encode())))
@@ -180,3 +183,55 @@ def test_a_return_occupies_the_obstacle_depth_behind_it() -> None:
     assert prob_at(thin, 1.02, 0.0) > 0.65 and prob_at(thin, 1.12, 0.0) == 0.5
     with pytest.raises(ScanError):
         OccupancyGrid(0.05, thickness_m=-0.1)
+
+
+def _column_scan(x: float, r: float, **kw: Any) -> Scan:
+    """One beam along +x from (x, 0), a 1.1 m camera whose view's upper edge falls 0.25 m per
+    metre (the column at distance d seen up to 1.1 - 0.25 d)."""
+    return Scan(Pose2D(x, 0.0, 0.0), 0.0, 0.0, 0.0, 0.01, 0.0, 4.0, (r,), 1.1, 0.25, **kw)
+
+
+def test_column_model_keeps_a_table_top_the_floor_under_it_cannot_clear() -> None:
+    """A table top (lowest point 0.7 m) seen from close by, 0.5 m deep: occupied over its depth;
+    floor seen under it from afar (the column there seen only up to < 0.7 m) leaves it
+    occupied; a look that saw up to its height clears it; a planar scan clears it as before."""
+    g = OccupancyGrid(0.05, thickness_m=0.0)
+    g.integrate(_column_scan(1.0, 0.6, heights=(0.7,), extents=(0.5,)))  # top at x 1.6 .. 2.1
+    top = np.array([[x, 0.0] for x in (1.62, 1.85, 2.08)])
+    rc = g.cells(top)
+    occupied = g.logodds[rc[:, 0], rc[:, 1]]
+    assert (occupied > 0).all(), occupied  # the whole seen depth, not one cell
+    assert g.obstacle_z[rc[:, 0], rc[:, 1]] == pytest.approx(0.7)
+    for _ in range(10):  # from x = -0.5: at 2.1 m the view reaches 1.1 - 0.25 * 2.35 < 0.7 m
+        g.integrate(_column_scan(-0.5, -3.0))
+    assert (g.logodds[rc[:, 0], rc[:, 1]] == occupied).all()
+    before = g.cells(np.array([[1.0, 0.0]]))[0]
+    assert g.logodds[before[0], before[1]] < 0  # the floor in front is still cleared
+    near = g.copy()
+    for _ in range(10):  # from x = 1.0: at <= 1.1 m away the view reaches >= 0.825 m
+        near.integrate(_column_scan(1.0, -2.5))
+    assert (near.logodds[rc[:, 0], rc[:, 1]] < 0).all()
+    assert (near.obstacle_z[rc[:, 0], rc[:, 1]] == 0).all()  # free again: no height kept
+    planar = OccupancyGrid(0.05, thickness_m=0.0)  # no sensor height: the 2D grid as before
+    planar.integrate(_column_scan(1.0, 0.6, heights=(0.7,), extents=(0.5,)))
+    for _ in range(10):
+        planar.integrate(Scan(Pose2D(-0.5, 0.0, 0.0), 0.0, 0.0, 0.0, 0.01, 0.0, 4.0, (-3.0,)))
+    assert (planar.logodds[rc[:, 0], rc[:, 1]] < 0).all()
+
+
+def test_column_fields_are_checked() -> None:
+    ok = dict(heights=(0.5,), extents=(0.2,))
+    assert _column_scan(0.0, 1.0, **ok).heights == (0.5,)
+    for bad in (
+        dict(heights=(0.5, 0.5)),
+        dict(heights=(math.nan,)),
+        dict(heights=(-1.0,)),
+        dict(extents=(3.0,)),
+        dict(extents=(0.1, 0.1)),
+    ):
+        with pytest.raises(ScanError):
+            _column_scan(0.0, 1.0, **bad)
+    with pytest.raises(ScanError):
+        Scan(Pose2D(0, 0, 0), 0, 0, 0, 0.01, 0, 4, (1.0,), math.inf, 0.0)
+    with pytest.raises(ScanError):
+        Scan(Pose2D(0, 0, 0), 0, 0, 0, 0.01, 0, 4, (1.0,), 1.0, 1e9)

@@ -253,6 +253,7 @@ def test_robot_poses_from_scans_and_pose_messages_show_in_json(tmp_path: Path) -
     msg.pose.x, msg.pose.y, msg.pose.theta = 0.5, -0.25, 1.0
     msg.angle_min, msg.angle_increment, msg.range_min, msg.range_max = -0.5, 0.01, 0.3, 4.0
     msg.ranges, msg.n_ranges = [2.0] * 101, 101
+    msg.heights = msg.extents = [0.0] * 101
     assert m.add_scan(msg) == 101
     p = pose2d_t()
     p.x, p.y, p.theta = 3.0, 4.0, 0.0

@@ -60,6 +60,7 @@ def scan_msg(robot: str, x: float) -> Any:
     s.angle_min, s.angle_increment, s.range_min, s.range_max = -0.5, 0.02, 0.1, 4.0
     s.ranges = [2.0] * 50
     s.n_ranges = len(s.ranges)
+    s.heights = s.extents = [0.0] * 50
     return s
 
 

@@ -13,6 +13,7 @@ from lcmtypes import robocloud as rc
 
 GOLDEN = Path(__file__).parent / "golden"
 GOLDEN_V1 = Path(__file__).parent / "golden_v1"  # protocol revision 1, as committed then
+GOLDEN_V2 = Path(__file__).parent / "golden_v2"  # revision 2 of the types revision 3 changed
 
 
 def header(seq: int = 7) -> Any:
@@ -83,8 +84,11 @@ def scan() -> Any:
     s = rc.scan_t()
     s.header, s.pose, s.sensor_x, s.sensor_y = header(), pose(), 0.1, 0.0
     s.angle_min, s.angle_increment, s.range_min, s.range_max = -0.5, 0.25, 0.5, 4.0
-    s.ranges = [1.0, 1.5, 0.0, 2.25, 3.5]
+    s.ranges = [1.0, 1.5, 0.0, -2.25, 3.5]
     s.n_ranges = len(s.ranges)
+    s.sensor_z, s.top_slope = 1.25, 0.25
+    s.heights = [0.5, 0.75, 0.0, 0.0, 0.0625]
+    s.extents = [0.25, 0.0, 0.0, 0.0, 0.125]
     return s
 
 

@@ -138,6 +138,30 @@ def test_a_newer_peer_whose_messages_still_decode_is_refused_by_its_header(
     assert f"RC_STATUS: edge 'edge-9' speaks protocol v{versions.PROTOCOL + 1}" in caplog.text
 
 
+def test_a_revision_2_scan_is_refused_with_one_clear_line(caplog: pytest.LogCaptureFixture) -> None:
+    """Revision 3 changed scan_t only (the column model): a revision-2 robot's scan, the golden
+    encoding committed with revision 2, is named as such; its other types still decode and are
+    refused by their header's revision."""
+    v2 = bytes.fromhex((Path(__file__).parent / "golden_v2" / "scan_t.hex").read_text().strip())
+    assert v2[:8] == versions.HISTORY[2]["scan_t"].to_bytes(8, "big")
+    assert rc.scan_t._get_packed_fingerprint() != v2[:8]
+    bus = Bus("memq://", role="edge")
+    got: list[Any] = []
+    bus.subscribe(channels.RC_SCAN, rc.scan_t, got.append)
+    bus.subscribe(channels.RC_POSE, rc.pose_t, got.append)
+    bus.publish_raw(channels.RC_SCAN, v2)
+    old_pose = SAMPLES["pose_t"]()
+    old_pose.header.protocol = 2
+    bus.publish_raw(channels.RC_POSE, old_pose.encode())
+    bus.drain()
+    assert got == [] and bus.refused[channels.RC_SCAN] == 1
+    assert (
+        f"RC_SCAN: robot (robot_id 'robot-1') speaks protocol v2, this edge speaks "
+        f"v{versions.PROTOCOL}: its messages are refused (upgrade one end; a v2 scan_t)"
+    ) in caplog.text
+    assert "speaks protocol v2" in caplog.text.split("RC_POSE", 1)[-1]
+
+
 def test_publish_stamps_the_revision_and_unknown_garbage_is_still_garbage(
     caplog: pytest.LogCaptureFixture,
 ) -> None:

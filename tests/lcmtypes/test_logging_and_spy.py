@@ -87,9 +87,18 @@ public class Decode {
         System.out.println(m.label + " " + m.confidence + " " + m.doubtful + " " + m.enough + " "
             + m.views_answered + "/" + m.views_expected + " v" + m.header.protocol + " "
             + r.map_status + " " + robocloud.header_t.PROTOCOL);
+        robocloud.scan_t s = new robocloud.scan_t(Files.readAllBytes(Paths.get(args[3])));
+        System.out.println(s.n_ranges + " " + s.sensor_z + " " + s.top_slope + " " + s.heights[1]
+            + " " + s.extents[4]);
     }
 }
 """
+
+
+def rc_protocol() -> int:
+    from lcmtypes.versions import PROTOCOL
+
+    return PROTOCOL
 
 
 @pytest.mark.skipif(shutil.which("javac") is None, reason="needs a JDK (javac)")
@@ -105,7 +114,8 @@ def test_types_jar_builds_and_java_decodes_python_messages(tmp_path: Path) -> No
     (tmp_path / "view.bin").write_bytes(view.encode())
     (tmp_path / "result.bin").write_bytes(result.encode())
     (tmp_path / "interim.bin").write_bytes(SAMPLES["interim_t"]().encode())
-    files = [str(tmp_path / f"{n}.bin") for n in ("view", "result", "interim")]
+    (tmp_path / "scan.bin").write_bytes(SAMPLES["scan_t"]().encode())
+    files = [str(tmp_path / f"{n}.bin") for n in ("view", "result", "interim", "scan")]
     out = subprocess.run(
         ["java", "-cp", cp, "Decode", *files],
         check=True,
@@ -114,7 +124,9 @@ def test_types_jar_builds_and_java_decodes_python_messages(tmp_path: Path) -> No
     ).stdout.splitlines()
     assert out[0] == f"robot-1/obj-3 1/4 robot-1 {len(view.cloud)} 525.0 0.1"
     assert out[1] == "mug 1 public 812.0"
-    assert out[2] == "mug 0.75 true false 2/4 v2 1 2"  # protocol revision 2's additions
+    p = rc_protocol()
+    assert out[2] == f"mug 0.75 true false 2/4 v{p} 1 {p}"  # protocol revision 2's additions
+    assert out[3] == "5 1.25 0.25 0.75 0.125"  # revision 3's column model
 
 
 @pytest.mark.skipif(

@@ -182,8 +182,7 @@ function showDetail(o) {
   document.getElementById("detail-summary").textContent =
     `${o.source} · ${ROUTES[o.source] || o.source}` + (score ? ` · score ${score}` : " · no score") +
     ` · ${o.n_observations} views` + (o.removed ? " · removed" : "");
-  document.getElementById("detail-crop").textContent =
-    "crop: not kept by the map store (the edge forwards crops to the public cloud only)";
+  showCrop(o);
   const rows = (o.observations || []).map((v) => {
     const tr = document.createElement("tr");
     tr.className = "view src-" + v.source;
@@ -194,6 +193,66 @@ function showDetail(o) {
   });
   viewsBody.replaceChildren(...rows);
 }
+
+// The latest crop (GET /map/objects/{id}/crop): a picture of the robot's surroundings, so only
+// with the bearer token (typed into the form, or passed once as #object=ID&token=T: a fragment
+// never reaches the server; it is moved to sessionStorage and removed from the address bar).
+const TOKEN_KEY = "robocloud_token";
+const cropNote = document.getElementById("detail-crop");
+const cropImg = document.getElementById("detail-crop-img");
+const tokenForm = document.getElementById("token-form");
+let cropShown = ""; // "id:request:stamp" of the crop on screen
+
+async function showCrop(o) {
+  if (!o.crop) {
+    cropNote.textContent = "crop: none kept (the edge keeps the latest crop of each object in memory only)";
+    cropImg.hidden = true; tokenForm.hidden = true; cropShown = "";
+    return;
+  }
+  const c = o.crop;
+  const what = `crop: request ${c.request_id}, view ${c.view_index}` +
+    (c.faces_blurred ? `, ${c.faces_blurred} face(s) blurred` : "");
+  const key = `${o.id}:${c.request_id}:${c.stamp}`;
+  if (key === cropShown) return;
+  const token = sessionStorage.getItem(TOKEN_KEY);
+  if (!token) {
+    cropNote.textContent = what + " · the crop needs the bearer token";
+    cropImg.hidden = true; tokenForm.hidden = false;
+    return;
+  }
+  try {
+    const resp = await fetch(`/map/objects/${encodeURIComponent(String(o.id))}/crop`,
+                             { headers: { Authorization: "Bearer " + token }, cache: "no-store" });
+    if (resp.status === 401 || resp.status === 403) {
+      sessionStorage.removeItem(TOKEN_KEY);
+      cropNote.textContent = what + ` · token refused (HTTP ${resp.status})`;
+      cropImg.hidden = true; tokenForm.hidden = resp.status === 403;
+      return;
+    }
+    if (!resp.ok) throw new Error("HTTP " + resp.status);
+    const blob = new Blob([await resp.arrayBuffer()], { type: "image/jpeg" });
+    const url = await new Promise((ok, fail) => {
+      const r = new FileReader();
+      r.onload = () => ok(r.result); r.onerror = () => fail(r.error);
+      r.readAsDataURL(blob); // a data: URL: the page's CSP allows img-src 'self' data: only
+    });
+    if (o.id !== selected) return;
+    cropImg.src = url; cropImg.hidden = false; tokenForm.hidden = true;
+    cropNote.textContent = what; cropShown = key;
+  } catch (err) {
+    cropNote.textContent = what + " · cannot load: " + err.message;
+    cropImg.hidden = true;
+  }
+}
+
+tokenForm.addEventListener("submit", (ev) => {
+  ev.preventDefault();
+  const t = document.getElementById("token").value.trim();
+  if (t) sessionStorage.setItem(TOKEN_KEY, t);
+  document.getElementById("token").value = "";
+  cropShown = "";
+  if (selected !== null) select(selected);
+});
 
 canvas.addEventListener("click", (ev) => {
   const rect = canvas.getBoundingClientRect();
@@ -231,8 +290,13 @@ async function poll() {
 
 // A link to an object: /#object=ID opens its detail panel.
 function fromHash() {
-  const m = /^#object=(\d+)$/.exec(location.hash);
-  if (m) select(Number(m[1]));
+  const m = /^#object=(\d+)(?:&token=([^&]+))?$/.exec(location.hash);
+  if (!m) return;
+  if (m[2]) {
+    sessionStorage.setItem(TOKEN_KEY, decodeURIComponent(m[2]));
+    history.replaceState(null, "", "#object=" + m[1]);
+  }
+  select(Number(m[1]));
 }
 window.addEventListener("hashchange", fromHash);
 
