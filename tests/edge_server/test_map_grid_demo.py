@@ -52,6 +52,6 @@ def test_demo_output_scores_like_the_eval(tmp_path: Path) -> None:
     assert main([str(out), "--json", str(tmp_path / "s.json")]) == 0
     assert json.loads((tmp_path / "s.json").read_text())["runs"][0]["scans"] == len(odom)
     (out / "map.yaml").unlink()
-    with pytest.raises(DemoOutputError, match="map.yaml"):
+    with pytest.raises(DemoOutputError, match=r"map\.yaml"):
         score_output(out)
     assert main([str(out)]) == 1
