@@ -13,12 +13,15 @@ type is found by the 8-byte fingerprint that starts LCM data, against the genera
 A message whose fingerprint no binding has keeps its bytes on a channel without a schema
 (schema id 0) and is counted. One MCAP channel per (LCM channel, type).
 
-Derived channels (Foxglove's own schemas, so its image panel shows them; `--no-derived` leaves
+Derived channels (Foxglove's own schemas, so its panels show them; `--no-derived` leaves
 them out): each view's colour crop on ``<channel>/crop`` and each 2D frame's colour image on
 ``<channel>/color`` as ``foxglove.CompressedImage`` (message encoding ``json``, schema encoding
 ``jsonschema``; the JPEG forwarded as is, base64 in the JSON as Foxglove's JSON encoding wants;
-timestamp = the event's log time, frame_id ``<robot_id>/camera``). A payload that does not parse
-is skipped and counted, the raw message is kept either way.
+timestamp = the event's log time, frame_id ``<robot_id>/camera``); each view's decoded cloud on
+``<channel>/cloud`` as ``foxglove.PointCloud`` and each map object on ``<channel>/scene`` as
+``foxglove.SceneUpdate`` (message encoding ``protobuf``, Foxglove's published protobuf schemas:
+`lcmtypes/mcap_foxglove.py`). A payload that does not parse is skipped and counted, the raw
+message is kept either way.
 
 Reverse: the ``lcm``-encoded channels only (derived channels in other encodings are skipped), in
 ``sequence`` order, written with LCM's own `lcm.EventLog`: a log that LCM wrote (lcm-logger,
@@ -37,12 +40,14 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from struct import error as struct_error
+from typing import Any
 
 import lcm
 
 from lcmtypes import robocloud
 from lcmtypes.errors import McapConvertError, WireError
 from lcmtypes.images import jpeg_body
+from lcmtypes.mcap_foxglove import DERIVED_3D, derived_3d
 
 log = logging.getLogger("lcmtypes.mcap")
 
@@ -139,6 +144,65 @@ def _image(name: str, data: bytes, log_ns: int) -> tuple[str, bytes] | None:
     return suffix, json.dumps(body, separators=(",", ":")).encode()
 
 
+class _Derived:
+    """Writes the derived channels (Foxglove schemas) beside the raw ones, registering each
+    schema and topic once."""
+
+    def __init__(self, w: Any) -> None:
+        self.w = w
+        self.schemas: dict[str, int] = {}
+        self.topics: dict[str, int] = {}
+
+    def _channel(self, topic: str, schema: str, encoding: str, make: Any) -> int:
+        if schema not in self.schemas:
+            self.schemas[schema] = make()
+        if topic not in self.topics:
+            self.topics[topic] = self.w.register_channel(
+                topic=topic, message_encoding=encoding, schema_id=self.schemas[schema]
+            )
+        return self.topics[topic]
+
+    def write(self, name: str, data: bytes, ns: int, where: str, stats: Stats) -> None:
+        """Every derived message of one raw one; each kind that does not parse is counted."""
+        channel = where.rsplit(" #", 1)[0]
+        if name in DERIVED_IMAGES:
+            try:
+                img = _image(name, data, ns)
+            except (WireError, ValueError, struct_error, IndexError) as exc:
+                stats.derived_skipped += 1
+                log.debug("%s: no derived image: %s", where, exc)
+                img = None
+            if img is not None:
+                cid = self._channel(
+                    f"{channel}/{img[0]}", COMPRESSED_IMAGE, "json",
+                    lambda: self.w.register_schema(
+                        name=COMPRESSED_IMAGE, encoding="jsonschema",
+                        data=json.dumps(COMPRESSED_IMAGE_SCHEMA).encode(),
+                    ),
+                )  # fmt: skip
+                self._add(cid, f"{channel}/{img[0]}", ns, img[1], stats)
+        if name in DERIVED_3D:
+            try:
+                got = derived_3d(name, data, ns)
+            except (WireError, ValueError, struct_error, IndexError) as exc:
+                stats.derived_skipped += 1
+                log.debug("%s: no derived %s: %s", where, DERIVED_3D[name], exc)
+                return
+            if got is not None:
+                from mcap_protobuf.schema import register_schema
+
+                suffix, msg = got
+                full = type(msg).DESCRIPTOR.full_name
+                cid = self._channel(f"{channel}/{suffix}", full, "protobuf",
+                                    lambda: register_schema(self.w, type(msg)))  # fmt: skip
+                self._add(cid, f"{channel}/{suffix}", ns, msg.SerializeToString(), stats)
+
+    def _add(self, cid: int, topic: str, ns: int, data: bytes, stats: Stats) -> None:
+        self.w.add_message(channel_id=cid, log_time=ns, publish_time=ns,
+                           sequence=stats.derived.total(), data=data)  # fmt: skip
+        stats.derived[topic] += 1
+
+
 def lcm_to_mcap(log_path: Path, out_path: Path, derived: bool = True) -> Stats:
     """Write every event of the LCM log `log_path` into the MCAP file `out_path` (and, with
     `derived`, Foxglove image channels beside the raw ones)."""
@@ -152,11 +216,10 @@ def lcm_to_mcap(log_path: Path, out_path: Path, derived: bool = True) -> Stats:
         raise McapConvertError(f"{log_path}: cannot open as an LCM log: {exc}") from exc
     schema_ids: dict[bytes, int] = {}
     channel_ids: dict[tuple[str, int], int] = {}
-    derived_schema: dict[str, int] = {}
-    derived_ids: dict[str, int] = {}
     with out_path.open("wb") as f:
         w = Writer(f)
         w.start(profile="", library="robocloud lcmtypes.mcap")
+        out = _Derived(w)
         try:
             for ev in events:
                 t = types.get(bytes(ev.data[:FINGERPRINT_BYTES]))
@@ -185,29 +248,8 @@ def lcm_to_mcap(log_path: Path, out_path: Path, derived: bool = True) -> Stats:
                 )
                 stats.messages += 1
                 stats.channels.add(ev.channel)
-                if derived and t is not None and t.name in DERIVED_IMAGES:
-                    try:
-                        img = _image(t.name, bytes(ev.data), ns)
-                    except (WireError, ValueError, struct_error, IndexError) as exc:
-                        stats.derived_skipped += 1
-                        log.debug("%s #%d: no derived image: %s", ev.channel, ev.eventnum, exc)
-                        continue
-                    if img is None:
-                        continue
-                    topic = f"{ev.channel}/{img[0]}"
-                    if COMPRESSED_IMAGE not in derived_schema:
-                        derived_schema[COMPRESSED_IMAGE] = w.register_schema(
-                            name=COMPRESSED_IMAGE, encoding="jsonschema",
-                            data=json.dumps(COMPRESSED_IMAGE_SCHEMA).encode(),
-                        )  # fmt: skip
-                    if topic not in derived_ids:
-                        derived_ids[topic] = w.register_channel(
-                            topic=topic, message_encoding="json",
-                            schema_id=derived_schema[COMPRESSED_IMAGE],
-                        )  # fmt: skip
-                    w.add_message(channel_id=derived_ids[topic], log_time=ns, publish_time=ns,
-                                  sequence=stats.derived.total(), data=img[1])  # fmt: skip
-                    stats.derived[topic] += 1
+                if derived and t is not None:
+                    out.write(t.name, bytes(ev.data), ns, f"{ev.channel} #{ev.eventnum}", stats)
         finally:
             events.close()
             w.finish()  # type: ignore[no-untyped-call]
@@ -264,8 +306,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"wrote {args.output}: {st.messages} messages on {len(st.channels)} channels{extra}")
     for name, n in sorted(st.by_type.items()):
         print(f"  {name:24s} {n}")
+    kinds = {"crop": COMPRESSED_IMAGE, "color": COMPRESSED_IMAGE, "cloud": "foxglove.PointCloud",
+             "scene": "foxglove.SceneUpdate"}  # fmt: skip
     for topic, n in sorted(st.derived.items()):
-        print(f"  {topic:24s} {n} ({COMPRESSED_IMAGE})")
+        print(f"  {topic:24s} {n} ({kinds.get(topic.rsplit('/', 1)[-1], '?')})")
     if st.derived_skipped:
         print(f"  {st.derived_skipped} colour payloads did not parse: no derived image")
     return 0

@@ -75,13 +75,15 @@ def test_log_to_mcap_and_back_is_byte_identical(tmp_path: Path, hub_url: str) ->
         got = [
             (ch.topic, bytes(m.data), sc.name if sc else None, m.sequence)
             for sc, ch, m in reader.iter_messages(log_time_order=False)
+            if ch.message_encoding == "lcm"  # the raw channels (derived ones: other tests)
         ]
     assert [(t, d) for t, d, _, _ in got] == sent
     assert [s for *_, s in got] == list(range(len(sent)))
-    topics = {c.topic for c in summary.channels.values()}
-    assert topics == {c for c, _ in sent}
-    assert all(c.message_encoding == "lcm" for c in summary.channels.values())
-    schemas = {s.name: s for s in summary.schemas.values()}
+    raw = [c for c in summary.channels.values() if c.message_encoding == "lcm"]
+    assert {c.topic for c in raw} == {c for c, _ in sent}
+    derived = {c.topic for c in summary.channels.values() if c.message_encoding != "lcm"}
+    assert derived == {f"{channels.RC_MAP}/scene"}  # the sample's view has no real cloud/crop
+    schemas = {s.name: s for s in summary.schemas.values() if s.encoding == "lcm"}
     assert set(schemas) == {f"robocloud.{n}" for n in CHANNELS}
     for name, s in schemas.items():
         assert s.encoding == "lcm"
@@ -141,7 +143,8 @@ def test_derived_foxglove_images(tmp_path: Path) -> None:
         w.write_event(1_700_000_000_000_000 + i, chan, msg.encode())
     w.close()
     st = lmcap.lcm_to_mcap(log_path, tmp_path / "d.mcap")
-    assert st.messages == 3 and st.derived_skipped == 1
+    # skipped: the bad crop, and both views' sample clouds (not codec payloads: no PointCloud)
+    assert st.messages == 3 and st.derived_skipped == 3
     assert dict(st.derived) == {"RC_VIEW/crop": 1, "RC_IMAGE/color": 1}
     with (tmp_path / "d.mcap").open("rb") as f:
         got = {
@@ -165,3 +168,64 @@ def test_derived_foxglove_images(tmp_path: Path) -> None:
         summary = make_reader(f).get_summary()
     assert summary is not None
     assert {c.topic for c in summary.channels.values()} == {channels.RC_VIEW, channels.RC_IMAGE}
+
+
+def test_derived_foxglove_clouds_and_scene_entities(tmp_path: Path) -> None:
+    """Each view's cloud as foxglove.PointCloud in the robot's map frame, each map object as a
+    foxglove.SceneUpdate entity (a removal as a deletion), in Foxglove's published protobuf
+    schemas, read back with the mcap reader and mcap-protobuf-support's decoder."""
+    import math
+
+    import numpy as np
+    from mcap_protobuf.decoder import DecoderFactory
+
+    from lcmtypes import codec
+
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-0.1, 0.1, (500, 3)) + np.array([0.0, 0.0, 1.5])  # 1.5 m ahead
+    view = SAMPLES["view_t"](cloud=codec.encode(pts, resolution=0.002))
+    view.header.robot_id = "robot0"
+    view.pose.x, view.pose.y, view.pose.theta = 1.0, 2.0, math.pi / 2
+    # a level camera 1 m up at the base centre: camera z (ahead) -> base x, camera y -> -z
+    view.camera.base_from_camera = [0, 0, 1, 0, -1, 0, 0, 0, 0, -1, 0, 1.0, 0, 0, 0, 1]
+    skipped = SAMPLES["view_t"](cloud=b"")
+    obj = SAMPLES["map_object_t"]()
+    gone = SAMPLES["map_object_t"]()
+    gone.removed = True
+    log_path = tmp_path / "f.lcmlog"
+    w = lcm.EventLog(str(log_path), "w", overwrite=True)
+    events = [(channels.RC_VIEW, view), (channels.RC_VIEW, skipped), (channels.RC_MAP, obj),
+              (channels.RC_MAP, gone)]  # fmt: skip
+    for i, (chan, msg) in enumerate(events):
+        w.write_event(1_700_000_000_000_000 + i, chan, msg.encode())
+    w.close()
+    st = lmcap.lcm_to_mcap(log_path, tmp_path / "f.mcap")
+    assert st.derived["RC_VIEW/cloud"] == 1 and st.derived["RC_MAP/scene"] == 2
+    with (tmp_path / "f.mcap").open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        got = list(reader.iter_decoded_messages(topics=["RC_VIEW/cloud", "RC_MAP/scene"]))
+    (cloud,) = [(sc, ch, d) for sc, ch, _, d in got if ch.topic == "RC_VIEW/cloud"]
+    scenes = [(sc, ch, d) for sc, ch, _, d in got if ch.topic == "RC_MAP/scene"]
+    sc, ch, pc = cloud
+    assert sc.name == "foxglove.PointCloud" and sc.encoding == "protobuf"
+    assert ch.message_encoding == "protobuf"
+    assert pc.frame_id == "robot0" and pc.point_stride == 12
+    assert [f.name for f in pc.fields] == ["x", "y", "z"]
+    xyz = np.frombuffer(pc.data, "<f4").reshape(-1, 3)
+    want, _ = codec.decode(bytes(view.cloud))
+    assert len(xyz) == len(want)
+    # 1.5 m ahead of a robot at (1, 2) facing +y: the cloud sits at (1, 3.5), 1 m up
+    np.testing.assert_allclose(xyz.mean(axis=0), (1.0, 3.5, 1.0), atol=0.02)
+    assert pc.timestamp.seconds == 1_700_000_000
+    (sc1, _, up), (_, _, down) = scenes
+    assert sc1.name == "foxglove.SceneUpdate"
+    (e,) = up.entities
+    assert e.id == "robot-1/9" and e.frame_id == "robot-1"
+    assert (e.cubes[0].pose.position.x, e.cubes[0].pose.position.y) == (3.0, -1.0)
+    assert e.texts[0].text == "9:bowl (mission, 1.00)"
+    assert {kv.key: kv.value for kv in e.metadata}["source"] == "mission"
+    assert round(e.cubes[0].color.g, 3) == round(0xA0 / 255, 3)  # the page's mission green
+    assert not down.entities and down.deletions[0].id == "robot-1/9"
+    # the raw channels still rebuild the LCM log byte for byte
+    lmcap.mcap_to_lcm(tmp_path / "f.mcap", tmp_path / "f2.lcmlog")
+    assert (tmp_path / "f2.lcmlog").read_bytes() == log_path.read_bytes()
