@@ -4,8 +4,8 @@ Entity layout (all positions in the robot's map frame, metres, Z up):
 - `world/<robot>/views/<request>/view_<i>`: the view's decoded cloud (Points3D, up to
   `max_points`, coloured by view index) — one entity per view;
 - `crops/<robot>/<request>/view_<i>`: the colour crop the agent sent (EncodedImage, JPEG), also
-  at `latest_crop/<robot>` (the default layout shows that one: the crop of the view at the
-  timeline's cursor);
+  at `latest_crop/<robot>` scaled onto a fixed 256 px canvas, so that the viewer never takes it
+  for a video (the default layout shows that one: the crop of the view at the timeline's cursor);
 - `log/<robot>/views`, `log/<robot>/results`: per-view answers (label, Ψ) and the fused result
   (label, source, confidence, mission label, the gate's route) as TextLog lines;
 - `world/<robot>/results/<request>`: the fused label at the localised object centre (Points3D);
@@ -161,7 +161,10 @@ class Recorder:
                 path = f"crops/{_safe(robot)}/{_safe(request_id)}/view_{int(index)}"
                 crop_img = rr.EncodedImage(contents=jpeg, media_type="image/jpeg")
                 self.stream.log(path, crop_img)
-                self.stream.log(f"latest_crop/{_safe(robot)}", crop_img)  # the blueprint's view
+                latest = fixed_canvas(jpeg)  # one size: the viewer took changing sizes for video
+                if latest:
+                    img = rr.EncodedImage(contents=latest, media_type="image/jpeg")
+                    self.stream.log(f"latest_crop/{_safe(robot)}", img)
                 self._count("crops")
             if answer is not None:
                 text = f"{request_id} view {index}: {answer[0]} (Ψ {answer[1]:.3f})"
@@ -335,6 +338,29 @@ def _blueprint() -> Any:
         rrb.Spatial3DView(origin="/world", name="map frame"), right, column_shares=[3, 2]
     )
     return rrb.Blueprint(main, collapse_panels=True)
+
+
+LATEST_SIDE = 256  # px: the latest crop's canvas
+
+
+def fixed_canvas(jpeg: bytes, side: int = LATEST_SIDE) -> bytes:
+    """The crop scaled to fit a `side` x `side` grey canvas, centred, as JPEG; b"" if it does not
+    decode. Rerun's viewer treats one entity's encoded images of changing size as a video stream
+    and shows a toast that its dimensions changed; the latest crop always has one size."""
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+    if img is None or not img.size:
+        return b""
+    h, w = img.shape[:2]
+    k = side / max(h, w)
+    nh, nw = max(1, min(side, round(h * k))), max(1, min(side, round(w * k)))
+    interp = cv2.INTER_AREA if k < 1 else cv2.INTER_LINEAR
+    canvas = np.full((side, side, 3), 128, np.uint8)
+    y0, x0 = (side - nh) // 2, (side - nw) // 2
+    canvas[y0 : y0 + nh, x0 : x0 + nw] = cv2.resize(img, (nw, nh), interpolation=interp)
+    ok, buf = cv2.imencode(".jpg", canvas, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    return bytes(buf) if ok else b""
 
 
 def _jpeg(crop: bytes) -> bytes:

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import unquote
 
+import cv2
 import lcm
 import numpy as np
 import pytest
@@ -128,6 +129,11 @@ def test_live_recording_and_replay_of_the_same_run(
         crops = [e for e in ents if e.startswith("/crops/r1/")]
         assert len(crops) == 8
         assert all(ents[e]["EncodedImage:blob"] for e in crops)
+        # the latest crop: one size always, so the viewer does not take it for a video
+        latest = ents["/latest_crop/r1"]["EncodedImage:blob"]
+        assert len(latest) == 8
+        shapes = {cv2.imdecode(np.frombuffer(bytes(b[0]), np.uint8), 1).shape for b in latest}
+        assert shapes == {(256, 256, 3)}
         objects = [e for e in ents if e.startswith("/world/map/r1/objects/")]
         assert len(objects) == 2  # one per object, with its label and source
         for e in objects:
@@ -208,3 +214,17 @@ def test_web_viewer_is_served_on_loopback_only(tmp_path: Path) -> None:
             assert _listening(port) == {"0100007F"}, (port, _listening(port))
     with pytest.raises(VizError), serve_web(tmp_path / "missing.rrd"):
         pass
+
+
+def test_latest_crop_canvas_has_one_size() -> None:
+    from edge_server.viz.rerun_log import fixed_canvas
+
+    shapes = set()
+    for h, w in ((64, 64), (30, 200), (400, 90), (1, 1)):
+        img = np.full((h, w, 3), (0, 0, 255), np.uint8)
+        out = fixed_canvas(bytes(cv2.imencode(".jpg", img)[1]))
+        dec = cv2.imdecode(np.frombuffer(out, np.uint8), 1)
+        shapes.add(dec.shape)
+        assert dec[128, 128, 2] > 200  # the crop is on it, centred
+    assert shapes == {(256, 256, 3)}
+    assert fixed_canvas(b"not a jpeg") == b""
