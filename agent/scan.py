@@ -98,21 +98,27 @@ def _front(
     """Per bin the nearest obstacle's front: (its depth along the bin, m — the obstacle points
     from the nearest one on, without a gap over FRONT_GAP_M, up to MAX_EXTENT_M — and the height
     of its lowest point, m). A table top seen from above is as deep as the part of it in view;
-    a wall's face has no depth."""
-    order = np.lexsort((r, b))
+    a wall's face has no depth. Sorting and segment reductions only (no ufunc.at loops: the
+    agent shares its interpreter with the serial driver's threads)."""
+    extents, heights = np.zeros(n, np.float32), np.zeros(n, np.float32)
+    if len(b) == 0:
+        return extents, heights
+    order = np.argsort(b * 16.0 + np.minimum(r, 15.0), kind="stable")  # by bin, then range
     b, r, z = b[order], r[order], z[order]
-    new_bin = np.r_[True, b[1:] != b[:-1]]
-    gid = np.cumsum(new_bin | np.r_[True, np.diff(r) > FRONT_GAP_M])
-    first = np.zeros(n, dtype=np.int64)
-    first[b[new_bin]] = gid[new_bin]
-    near = np.zeros(n)
-    near[b[new_bin]] = r[new_bin]
-    front = (gid == first[b]) & (r - near[b] <= MAX_EXTENT_M)
-    far, low = near.copy(), np.full(n, np.inf)
-    np.maximum.at(far, b[front], r[front])
-    np.minimum.at(low, b[front], z[front])
-    extents = (far - near).astype(np.float32)
-    return extents, np.where(np.isfinite(low), low, 0.0).astype(np.float32)
+    start = np.flatnonzero(np.r_[True, b[1:] != b[:-1]])
+    near = np.repeat(r[start], np.diff(np.r_[start, len(b)]))
+    # within a bin, the front ends at the first gap (or past the deepest extent)
+    brk = np.r_[False, np.diff(r) > FRONT_GAP_M] | (r - near > MAX_EXTENT_M)
+    brk[start] = False
+    seg = np.cumsum(np.r_[True, b[1:] != b[:-1]])  # bin run id
+    broken = np.maximum.accumulate(np.where(brk, seg, 0))  # the latest run with a break so far
+    front = broken < seg
+    fb, fr, fz = b[front], r[front], z[front]
+    fs = np.flatnonzero(np.r_[True, fb[1:] != fb[:-1]])
+    bins = fb[fs]
+    extents[bins] = np.maximum.reduceat(fr, fs) - fr[fs]
+    heights[bins] = np.minimum.reduceat(fz, fs)
+    return extents, heights
 
 
 def _top_slope(t: npt.NDArray[np.float64], intr: Intrinsics, row: int) -> float:
