@@ -11,8 +11,10 @@ OUT/V/SEED, is scored (`edge_server.eval.missions.score_room`) and appended as o
 interrupted evaluation resumes where it stopped. Progress goes to stderr; `--json` prints
 `{"variants": {name: {worlds, objects, recall, precision, accuracy_with_cloud,
 accuracy_mission_only, mission_s_per_object, views_per_object, public_calls}}, "rooms": [...]}`
-on stdout; `--table` writes a Markdown table (with map error, bumps, docking trips and the
-time split), `--plot` a figure.
+on stdout. A room whose serial link was lost (`serial_link_losses` > 0: another process on the
+shared machine opened the emulator's pty) is reported as such; `--rerun-disturbed` runs it
+again (the latest line of a room wins). `--table` writes a Markdown table (with map error,
+bumps, docking trips and the time split), `--plot` a figure.
 """
 
 from __future__ import annotations
@@ -43,6 +45,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout-s", type=float, default=1500.0, help="wall s per room")
     p.add_argument("--explore-budget-s", type=float, default=900.0, help="robot s per room")
     p.add_argument("--json", action="store_true", help="print the summary JSON on stdout")
+    p.add_argument(
+        "--rerun-disturbed",
+        action="store_true",
+        help="run again the rooms whose serial link was lost (another process on the pty)",
+    )
     p.add_argument("--table", type=Path, default=None, help="write a Markdown table here")
     p.add_argument("--plot", type=Path, default=None, help="write a PNG figure here")
 
@@ -59,6 +66,29 @@ def load_results(path: Path) -> list[dict[str, Any]]:
     return out
 
 
+def serial_losses(agent_log: Path) -> int:
+    """Times the agent's driver lost its serial link in a room. On the emulator nothing should
+    lose it; on a shared machine another session's driver reconnecting to a stale pty symlink
+    opens the recycled /dev/pts/N and steals or injects bytes (docs/missions.md)."""
+    if not agent_log.exists():
+        return 0
+    text = agent_log.read_text(errors="replace")
+    return sum("link to" in line and " lost" in line for line in text.splitlines())
+
+
+def score_dir(out: Path, variant: str, seed: int, time_scale: float) -> dict[str, Any]:
+    """One room's row from its output directory (truth.json, summary.json, agent.log)."""
+    try:
+        truth = json.loads((out / "truth.json").read_text())
+        summary = json.loads((out / "summary.json").read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        return {"variant": variant, "seed": seed, "error": f"no demo output: {exc}"}
+    room = score_room(truth, summary)
+    return {"variant": variant, "seed": seed, "world": summary.get("world"),
+            "time_scale": time_scale, "serial_link_losses": serial_losses(out / "agent.log"),
+            **room}  # fmt: skip
+
+
 def run_room(args: argparse.Namespace, variant: str, seed: int) -> dict[str, Any]:
     out = (args.out / variant / str(seed)).resolve()
     cmd = [sys.executable, "-m", "edge_server.demo", "--out", str(out), "--generate", str(seed),
@@ -69,17 +99,8 @@ def run_room(args: argparse.Namespace, variant: str, seed: int) -> dict[str, Any
     t0 = time.monotonic()
     with open(out / "demo.txt", "w") as log:
         code = subprocess.call(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
-    wall = time.monotonic() - t0
-    try:
-        truth = json.loads((out / "truth.json").read_text())
-        summary = json.loads((out / "summary.json").read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        return {"variant": variant, "seed": seed, "error": f"demo exit {code}: {exc}",
-                "wall_s": round(wall, 1)}  # fmt: skip
-    room = score_room(truth, summary)
-    return {"variant": variant, "seed": seed, "world": summary.get("world"),
-            "time_scale": args.time_scale, "wall_s": round(wall, 1), "demo_exit": code,
-            **room}  # fmt: skip
+    row = score_dir(out, variant, seed, args.time_scale)
+    return row | {"wall_s": round(time.monotonic() - t0, 1), "demo_exit": code}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -91,6 +112,8 @@ def run(args: argparse.Namespace) -> int:
     results = args.results or args.out / "rooms.jsonl"
     results.parent.mkdir(parents=True, exist_ok=True)
     done = {(r["variant"], r["seed"]): r for r in load_results(results) if "error" not in r}
+    if args.rerun_disturbed:
+        done = {k: r for k, r in done.items() if not r.get("serial_link_losses")}
     seeds = list(range(args.seed, args.seed + args.worlds))
     todo = [(v, s) for s in seeds for v in variants if (v, s) not in done]
     print(f"eval missions: {len(done)} room runs already in {results}, {len(todo)} to run "

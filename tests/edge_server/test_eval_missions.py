@@ -73,3 +73,16 @@ def test_score_room_and_aggregate_give_the_issue_json(tmp_path: Path) -> None:
     f = tmp_path / "rooms.jsonl"
     f.write_text(json.dumps({"variant": "v", "seed": 1}) + '\n{"variant": ')
     assert load_results(f) == [{"variant": "v", "seed": 1}]
+
+
+def test_serial_link_losses_are_counted_from_the_agent_log(tmp_path: Path) -> None:
+    from edge_server.eval.missions_cmd import serial_losses
+
+    log = tmp_path / "agent.log"
+    assert serial_losses(log) == 0
+    log.write_text(
+        "x WARNING firmware_bridge.oi.driver: link to /tmp/a/ttyCreate2 lost: read failed\n"
+        "x INFO agent.mission: survey: 3 candidates\n"
+        "x WARNING firmware_bridge.oi.driver: link to /tmp/a/ttyCreate2 lost: no sensor frame\n"
+    )
+    assert serial_losses(log) == 2
