@@ -11,10 +11,14 @@ that namespace as the Ray driver. Per run, in the same run for both backends:
 - `recognise`: `worker.recognise` (decode + ESF + voter of the shipped model) on 12 encoded views,
   one call at a time, through a `RayPool` of 2 actors and a `SwappablePool` of 2 processes: the
   median per call; the difference is Ray's overhead per recognition call.
-- `mesh`: training views of `--meshes` training meshes (80 views each, the real plan's first
-  meshes) built by `dataset.build`-equivalent calls: the local spawn pool of 2 processes and Ray
+- `transport`: the same round trip with a call that does no work but takes an encoded view and
+  returns a full 4096-point `ViewOutcome` (what crosses per recognition call), 120 calls per run:
+  the part of the overhead that load on the machine does not blur.
+- `mesh` (skipped with `--meshes 0`): training views of `--meshes` training meshes (80 views
+  each, the real plan's first meshes) built by the local spawn pool of 2 processes and by Ray
   tasks on the 2 nodes, warm (a first mesh per worker is run before timing): wall seconds per
-  mesh and the per-mesh CPU cost (wall × workers / meshes).
+  mesh, and the CPU seconds the worker process spent on one mesh (median; `process_time`, so
+  the other work on the machine does not inflate it). The 10 000-mesh estimate uses the latter.
 
 Two CPUs are shared with other work: the load average is reported; spreads are over `--runs`.
 `--json` prints {"rows": [...], "runs": n, "loadavg": [...], "estimate": {...}}.
@@ -58,6 +62,30 @@ def _round_trips(call: Any, n: int = 200) -> float:
     return statistics.median(ts) * 1e6
 
 
+def _outcome_like(cloud: bytes, view_index: int) -> Any:
+    """What `worker.recognise` hands back for a 4096-point view, without the work: the
+    transport of one recognition call (the encoded view in, a full ViewOutcome out)."""
+    import numpy as np
+
+    from edge_server.daemon.worker import KEEP_POINTS, ViewOutcome
+    from edge_server.recognition import ViewAnswer
+
+    answer = ViewAnswer("mug", 1.0, tuple(range(12)), 3.0, KEEP_POINTS, view_index,
+                        {"esf": 1.0, "voter": 1.0})  # fmt: skip
+    pts = np.zeros((KEEP_POINTS, 3))
+    return ViewOutcome(answer, "", "", (0.0, 0.0, 1.5), KEEP_POINTS, 1.0, 2.0, pts)
+
+
+def _transport_us(pool: Any, views: list[bytes], rounds: int = 10) -> float:
+    ts = []
+    for _ in range(rounds):
+        for i, c in enumerate(views):
+            t = time.perf_counter()
+            pool.submit(_outcome_like, c, i % 4).result(timeout=300)
+            ts.append(time.perf_counter() - t)
+    return statistics.median(ts) * 1e6
+
+
 def _per_call_ms(pool: Any, views: list[bytes]) -> float:
     from edge_server.daemon import worker
 
@@ -75,26 +103,33 @@ def _mesh_jobs(n: int) -> list[Any]:
     return [j for j in dataset.plan(MESH_VIEWS) if j.split == "train"][:n]
 
 
-def _local_meshes(jobs: list[Any], warm: list[Any]) -> float:
+def _cpu_job(job: Any) -> float:
+    """One mesh as the data set builds it; returns the CPU seconds this process spent on it."""
+    from edge_server.training.ray_jobs import _job
+
+    t = time.process_time()
+    _job(job)
+    return time.process_time() - t
+
+
+def _local_meshes(jobs: list[Any], warm: list[Any]) -> tuple[float, list[float]]:
     import multiprocessing as mp
 
     from edge_server.training import dataset
 
     with mp.get_context("spawn").Pool(2, initializer=dataset._worker_init) as pool:
-        pool.map(dataset.run_job, warm, chunksize=1)  # one warm-up mesh per worker
+        pool.map(_cpu_job, warm, chunksize=1)  # one warm-up mesh per worker
         t = time.perf_counter()
-        pool.map(dataset.run_job, jobs, chunksize=1)
-        return time.perf_counter() - t
+        cpu = pool.map(_cpu_job, jobs, chunksize=1)
+        return time.perf_counter() - t, cpu
 
 
-def _ray_meshes(ray: Any, jobs: list[Any], warm: list[Any]) -> float:
-    from edge_server.training.ray_jobs import _job
-
-    task = ray.remote(num_cpus=1)(_job)
+def _ray_meshes(ray: Any, jobs: list[Any], warm: list[Any]) -> tuple[float, list[float]]:
+    task = ray.remote(num_cpus=1)(_cpu_job)
     ray.get([task.remote(j) for j in warm])
     t = time.perf_counter()
-    ray.get([task.remote(j) for j in jobs])
-    return time.perf_counter() - t
+    cpu = ray.get([task.remote(j) for j in jobs])
+    return time.perf_counter() - t, cpu
 
 
 def inside(address: str, runs: int, meshes: int) -> dict[str, Any]:
@@ -108,14 +143,15 @@ def inside(address: str, runs: int, meshes: int) -> dict[str, Any]:
 
     connect(address)
     views = clouds()[:12]
-    jobs = _mesh_jobs(meshes + 2)
+    jobs = _mesh_jobs(meshes + 2) if meshes else []
     warm, jobs = jobs[:2], jobs[2:]
 
-    @ray.remote(num_cpus=1)
+    # no CPU reserved: the two recognition actors hold both CPUs meanwhile
+    @ray.remote(num_cpus=0)
     def empty() -> int:
         return 0
 
-    @ray.remote(num_cpus=1)
+    @ray.remote(num_cpus=0)
     class Echo:
         def ping(self) -> int:
             return 0
@@ -140,28 +176,37 @@ def inside(address: str, runs: int, meshes: int) -> dict[str, Any]:
                 rows.setdefault(name, []).append(_round_trips(call))
             rows.setdefault("recognise_ms_ray", []).append(_per_call_ms(rpool, views))
             rows.setdefault("recognise_ms_process_pool", []).append(_per_call_ms(ppool, views))
+            rows.setdefault("transport_us_ray", []).append(_transport_us(rpool, views))
+            rows.setdefault("transport_us_process_pool", []).append(_transport_us(ppool, views))
     rpool.shutdown()
     ppool.shutdown()
-    for _ in range(runs):
-        rows.setdefault("mesh_wall_s_ray", []).append(_ray_meshes(ray, jobs, warm) / len(jobs))
-        rows.setdefault("mesh_wall_s_process_pool", []).append(
-            _local_meshes(jobs, warm) / len(jobs)
-        )
+    for _ in range(runs if meshes else 0):
+        for name, (wall, cpu) in (
+            ("ray", _ray_meshes(ray, jobs, warm)),
+            ("process_pool", _local_meshes(jobs, warm)),
+        ):
+            rows.setdefault(f"mesh_wall_s_{name}", []).append(wall / len(jobs))
+            rows.setdefault(f"mesh_cpu_s_{name}", []).append(statistics.median(cpu))
     pairs = zip(rows["recognise_ms_ray"], rows["recognise_ms_process_pool"], strict=True)
-    diff = [a - b for a, b in pairs]
-    rows["recognise_overhead_ms_ray"] = diff
+    rows["recognise_overhead_ms_ray"] = [a - b for a, b in pairs]
+    pairs = zip(rows["transport_us_ray"], rows["transport_us_process_pool"], strict=True)
+    rows["transport_overhead_us_ray"] = [a - b for a, b in pairs]
     return {"rows": [{"what": k, **_spread(v), "values": v} for k, v in rows.items()]}
 
 
 def _estimate(rows: list[dict[str, Any]]) -> dict[str, Any]:
     by = {r["what"]: r for r in rows}
-    cpu_s = by["mesh_wall_s_ray"]["median"] * 2  # 2 workers busy: CPU seconds per mesh
+    if "mesh_cpu_s_ray" not in by:
+        return {"basis": "not run (--meshes 0)"}
+    cpu_s = by["mesh_cpu_s_ray"]["median"]  # CPU seconds of one 80-view mesh in a Ray task
     out = {
         "basis": (
-            "per-mesh cost measured here (Ray tasks on 2 one-CPU nodes, 80 views per mesh, the "
-            "machine loaded by other work): CPU-seconds per mesh = wall per mesh x 2 workers; "
-            "10 000 independent meshes spread evenly over N nodes of 2 such cores each; the "
-            "driver's per-task overhead added; no node failures; an estimate, not a measurement"
+            "the median CPU seconds of one 80-view training mesh inside a Ray task (render + "
+            "segmentation + ESF; process_time in the task, so other work on this loaded machine "
+            "does not count), times 10 000 meshes, spread evenly over N nodes of 2 cores like "
+            "this machine's, each core running one task at a time at full speed; plus the "
+            "driver's round trip per task; no node failures, no stragglers. An estimate, not "
+            "a measurement"
         ),
         "cpu_s_per_mesh": cpu_s,
         "hours": {},

@@ -94,7 +94,8 @@ class WorkConfig:
     most a request may let the edge wait for the public cloud (larger asks get this, counted).
     backend: where recognition runs, "process" (a local process pool, the default) or "ray"
     (`workers` actors on the Ray cluster at `ray_address`, e.g. "127.0.0.1:6379" when the edge
-    is a node of the cluster, or "ray://HEAD:10001"; needs the `scale` extra; docs/scale.md);
+    is a node of the cluster (tested), or "ray://HEAD:10001" (Ray Client, not tested here); needs
+    the `scale` extra; docs/scale.md);
     with "ray", `workers` must be set (>= 1: one actor per worker, one CPU each)."""
 
     model_dir: str = "models/recognition"

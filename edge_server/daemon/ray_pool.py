@@ -27,7 +27,7 @@ import queue
 import tempfile
 import threading
 from collections.abc import Callable
-from concurrent.futures import BrokenExecutor, Executor, Future
+from concurrent.futures import BrokenExecutor, CancelledError, Executor, Future
 from concurrent.futures import wait as wait_all
 from pathlib import Path
 from typing import Any, TypeVar
@@ -202,7 +202,7 @@ class ActorExecutor(Executor):
         return outer
 
     def _finished(self, inner: Future[Any], outer: Future[Any], i: int) -> None:
-        exc = inner.exception()
+        exc = inner.exception() if not inner.cancelled() else CancelledError("ray task cancelled")
         if isinstance(exc, self._dead):
             with self._lock:
                 if not self._broken:

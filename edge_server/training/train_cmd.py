@@ -44,8 +44,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--ray",
         metavar="ADDRESS",
         default="",
-        help="build the data set with Ray tasks on the cluster at ADDRESS (host:port of its head, "
-        "or ray://host:10001) instead of --workers local processes; same data for the same plan "
+        help="build the data set with Ray tasks on the cluster at ADDRESS (host:port of its head; "
+        "this machine a node of it) instead of --workers local processes; same data for the "
+        "same plan "
         "(needs the scale extra; docs/scale.md)",
     )
     p.add_argument("--views", type=int, default=80, help="training views per mesh")

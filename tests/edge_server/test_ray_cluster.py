@@ -52,7 +52,7 @@ def test_ray_cases_inside_the_cluster_namespace(cluster: Cluster) -> None:
     e["RC_RAY_ADDRESS"] = cluster.address
     res = subprocess.run(
         [*cluster.prefix(), sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-         "-o", "timeout=600", "tests/edge_server/ray_cases.py"],
+         "-o", "timeout=600", "--durations=10", "tests/edge_server/ray_cases.py"],
         cwd=REPO, env=e, capture_output=True, text=True, timeout=1150,
     )  # fmt: skip
     print(res.stdout[-6000:], res.stderr[-3000:])
