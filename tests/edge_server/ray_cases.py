@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import os
 import shutil
 import signal
@@ -66,6 +67,9 @@ def comparable(o: worker.ViewOutcome) -> dict[str, Any]:
     answer = asdict(o.answer) if o.answer is not None else None
     if answer is not None:
         answer.pop("ms")
+        # NaN (e.g. no reference views in a small model) never equals itself: compare it by name
+        answer = {k: "nan" if isinstance(v, float) and math.isnan(v) else v
+                  for k, v in answer.items()}  # fmt: skip
     pts = None if o.points is None else o.points.tobytes()
     return {"answer": answer, "error": o.error, "detail": o.detail,
             "centroid": o.centroid_cam, "n_points": o.n_points, "points": pts}  # fmt: skip
