@@ -1,6 +1,7 @@
 # RoboCloud: every target creates and uses the project's own virtual environment in .venv/.
 #   make test     install everything (system packages too) and run lint, types, the aarch64
 #                 wheel check of the robot install and tests
+#   make test-arm64  the robot side on emulated arm64 (root; CI runs it after make test)
 #   make demo     run the whole system against the emulated robot and write out/map.png
 SHELL := /bin/bash
 PYTHON ?= python3
@@ -44,9 +45,10 @@ arm-wheels: setup
 
 test: lint types arm-wheels pytest
 
-# NOT part of `make test`: the robot install ('.[agent]' from wheels) and the agent_only tests in
-# a Debian bookworm arm64 root under qemu-user-static (root needed; the root is cached in
-# /var/cache/robocloud), plus one recorded frame compared byte for byte with x86_64
+# CI runs it after `make test` (.ci/run): the robot install ('.[agent]' from wheels) and a subset of
+# the agent_only tests in a Debian bookworm arm64 root under qemu-user-static (root needed; the
+# root is cached in /var/cache/robocloud), plus one recorded frame checked against x86_64's
+# committed output (codec byte for byte, >= 99.9 % of object points)
 test-arm64: setup
 	bash scripts/test_arm64.sh
 

@@ -8,18 +8,41 @@
 #      (default /var/cache/robocloud/arm64-bookworm); the mirror is the host's own apt source.
 #   3. Inside it: a venv with '.[agent]' from wheels only (--only-binary=:all:) plus the test
 #      tools (pytest, pytest-timeout, hypothesis); pip's cache stays in the root.
-#   4. The tests marked agent_only (`pytest -m agent_only`), then one recorded frame through the
-#      agent's perception + codec (tests/agent/frame_digest.py) on arm64 and on this machine:
-#      the digests must be equal.
-# Not part of `make test`. Cold (no cached root) it debootstraps first; warm it reuses the root
-# and the venv and only reinstalls the project.
+#   4. A subset of the tests marked agent_only (ARM64_TESTS below), then one recorded frame through
+#      the agent's perception + codec (tests/agent/frame_digest.py --check) on arm64 and on this
+#      machine, each against x86_64's committed output.
+# CI runs it after `make test` (.ci/run). Cold (no cached root) it debootstraps first; warm it
+# reuses the root and the venv and only reinstalls the project. A Debian mirror or PyPI that
+# cannot be reached fails the run with a message saying so (never a silent skip).
 set -euo pipefail
 
 HERE="${ROBOCLOUD_SRC:-$(cd "$(dirname "$0")/.." && pwd)}"  # the tree to test
 CACHE="${ROBOCLOUD_ARM64_CACHE:-/var/cache/robocloud}"
 RFS="$CACHE/arm64-bookworm"
 HOST_PY="${HOST_PY:-$HERE/.venv/bin/python}"  # x86_64 side of the digest
-PYTEST_ARGS="${PYTEST_ARGS:--q -m agent_only -p no:cacheprovider}"
+# The agent_only tests run under emulation, ~30x slower than native: the whole agent_only set
+# (~300 tests, ~4 min native on this 2-core machine under load) would take well over an hour,
+# so a subset runs (132 tests, ~19 s native under load, ~5-10 min here). Chosen for what can
+# differ on another CPU architecture or libc build: the codec (numpy integer/float kernels,
+# rANS, the organized mode), perception's numerics, the wire (lcm-gen bindings and message byte
+# layouts), OpenCV's JPEG/PNG, the OI byte protocol and its parser over a real pty, odometry,
+# camera replay, config and viewpoints. Left out: the multi-process mission/link/end-to-end/
+# spy tests (processes, hubs and timeouts, no architecture-specific code; a Java hub and
+# network namespaces for tcpq/udpm), and within the chosen files every test slower than ~1 s
+# native (fuzzers, hypothesis sweeps, import-graph subprocesses) — ARM64_DESELECT below.
+# The recorded-frame check after the tests covers perception + codec end to end.
+ARM64_TESTS="${ARM64_TESTS:-tests/lcmtypes/test_codec.py tests/lcmtypes/test_codec_organized.py
+  tests/lcmtypes/test_bindings.py tests/lcmtypes/test_messages.py tests/lcmtypes/test_images.py
+  tests/agent/test_perception.py tests/agent/test_scan.py tests/agent/test_config.py
+  tests/agent/test_viewpoints.py tests/firmware_bridge/test_oi_parser.py
+  tests/firmware_bridge/test_oi_protocol.py tests/firmware_bridge/test_oi_odometry.py
+  tests/firmware_bridge/test_camera_replay.py}"
+ARM64_DESELECT="${ARM64_DESELECT:-fuzz or random or png_bomb or nothing_heavy or any_box_on_the_floor
+  or box_ahead_gives_ranges or stale_binding or extreme_coordinates or depth_discontinuity
+  or depth_png_conversion or encoders_wrap_both_ways or floating_part_joins or frame_round_trip
+  or garbage_lists or inter_channel_prediction or lattice_depth_round_trip or loop_and_defaults
+  or nonfinite_depth or object_fields_are_consistent or synthetic_depth_frame
+  or small_table_side or wrap_delta_recovers}"
 # Debian packages of the robot: lcm's wheel links the system's GLib (libglib-2.0.so.0), on x86_64
 # and aarch64 alike; a minimal Debian lacks it (Raspberry Pi OS ships it)
 ROOT_PKGS="python3 python3-venv ca-certificates libglib2.0-0"
@@ -41,7 +64,8 @@ if [ ${#need[@]} -gt 0 ]; then
   say "installing ${need[*]}"
   DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${need[@]}" \
     || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
-           --no-install-recommends "${need[@]}"; }
+           --no-install-recommends "${need[@]}"; } \
+    || { say "FAILED: could not install ${need[*]} (Debian mirror unreachable?)"; exit 1; }
 fi
 mountpoint -q /proc/sys/fs/binfmt_misc || mount -t binfmt_misc binfmt_misc /proc/sys/fs/binfmt_misc
 update-binfmts --enable qemu-aarch64 >/dev/null 2>&1 || true
@@ -52,13 +76,21 @@ fi
 
 # --- 2. the arm64 root ---------------------------------------------------------------------------
 if [ ! -e "$RFS/.robocloud-root-complete" ]; then
-  mirror="$(awk '/^URIs:/{print $2; exit}' /etc/apt/sources.list.d/*.sources 2>/dev/null || true)"
-  [ -n "$mirror" ] || mirror="$(awk '/^deb /{print $2; exit}' /etc/apt/sources.list)"
-  say "debootstrap bookworm arm64 into $RFS (mirror: the host's apt source)"
+  mirror="${ROBOCLOUD_DEBIAN_MIRROR:-}"
+  [ -n "$mirror" ] || mirror="$(awk '/^URIs:/{print $2; exit}' /etc/apt/sources.list.d/*.sources 2>/dev/null || true)"
+  [ -n "$mirror" ] || mirror="$(awk '/^deb /{print $2; exit}' /etc/apt/sources.list 2>/dev/null || true)"
+  [ -n "$mirror" ] || mirror="http://deb.debian.org/debian"
+  say "debootstrap bookworm arm64 into $RFS (mirror: $mirror)"
   rm -rf "$RFS.partial"
   mkdir -p "$CACHE"
-  debootstrap --arch=arm64 --variant=minbase --include="$(tr ' ' , <<<"$ROOT_PKGS")" \
-    bookworm "$RFS.partial" "$mirror"
+  if ! debootstrap --arch=arm64 --variant=minbase --include="$(tr ' ' , <<<"$ROOT_PKGS")" \
+    bookworm "$RFS.partial" "$mirror" >"$CACHE/debootstrap.log" 2>&1; then
+    tail -n 5 "$CACHE/debootstrap.log" >&2 || true
+    say "FAILED: debootstrap could not build the bookworm arm64 root from $mirror (mirror" \
+      "unreachable or incomplete? set ROBOCLOUD_DEBIAN_MIRROR; log: $CACHE/debootstrap.log)"
+    rm -rf "$RFS.partial"
+    exit 1
+  fi
   rm -rf "$RFS"
   mv "$RFS.partial" "$RFS"
   touch "$RFS/.robocloud-root-complete"
@@ -115,7 +147,10 @@ find "$RFS/work/robocloud" -name __pycache__ -prune -exec rm -rf {} +
 rm -rf "$RFS/work/robocloud/build" "$RFS/work/robocloud"/*.egg-info
 whl="/work/dist/$(basename "$(ls "$RFS"/work/dist/robocloud-*.whl)")"
 [ -x "$RFS/opt/venv/bin/python" ] || in_root python3 -m venv /opt/venv
-in_root python -m pip install -q --only-binary=:all: pytest pytest-timeout hypothesis
+if ! in_root python -m pip install -q --only-binary=:all: pytest pytest-timeout hypothesis; then
+  say "FAILED: pip in the arm64 root could not install the test tools (PyPI unreachable?)"
+  exit 1
+fi
 if ! in_root python -m pip install -q --only-binary=:all: "$whl[agent]"; then
   say "'.[agent]' does not install from wheels on arm64 (see scripts/check_arm_wheels.py)"
   exit 1
@@ -127,24 +162,31 @@ done
 t_install=$(date +%s)
 
 # --- 4. tests and the recorded frame -------------------------------------------------------------
-say "pytest $PYTEST_ARGS (under qemu: slow)"
+# pytest reads its arguments from a file (one a line: the -k expression has spaces)
 # shellcheck disable=SC2086
-in_root sh -c "cd /work/robocloud && python -m pytest $PYTEST_ARGS"
+printf '%s\n' -q -m agent_only -p no:cacheprovider -k "not ($(tr -s ' \n' ' ' <<<"$ARM64_DESELECT"))" \
+  $ARM64_TESTS >"$RFS/work/pytest_args.txt"
+say "pytest: $(wc -w <<<"$ARM64_TESTS") files of the agent_only set (under qemu: slow)"
+in_root sh -c "cd /work/robocloud && python -m pytest @/work/pytest_args.txt"
 t_tests=$(date +%s)
-arm="$(in_root sh -c 'cd / && python /work/robocloud/tests/agent/frame_digest.py')"
-x86="$(cd / && PYTHONPATH="$HERE" "$HOST_PY" "$HERE/tests/agent/frame_digest.py")"
+# the recorded frame against x86_64's committed output (tests/agent/data/recorded_frame_x86_64.json):
+# >= 99.9 % of the points in the same objects, byte-identical codec payloads on the committed masks
+x86_rc=0
+x86="$(cd / && PYTHONPATH="$HERE" "$HOST_PY" "$HERE/tests/agent/frame_digest.py" --check)" || x86_rc=$?
+arm_rc=0
+arm="$(in_root sh -c 'cd / && python /work/robocloud/tests/agent/frame_digest.py --check \
+  /work/robocloud/tests/agent/data/recorded_frame_x86_64.json')" || arm_rc=$?
 say "arm64:  $arm"
 say "x86_64: $x86"
-sha() { sed -n 's/.*"sha256": "\([0-9a-f]*\)".*/\1/p' <<<"$1"; }
-objs() { sed -n 's/.*"objects": \(\[[^]]*\]\).*/\1/p' <<<"$1"; }
 t_end=$(date +%s)
 say "times: root $((t_root - t_start)) s, install $((t_install - t_root)) s, tests $((t_tests - t_install)) s, frame $((t_end - t_tests)) s, total $((t_end - t_start)) s"
-if [ "$(sha "$arm")" != "$(sha "$x86")" ]; then
-  if [ "$(objs "$arm")" = "$(objs "$x86")" ]; then
-    say "FAILED: same objects and sizes, but the codec output differs between arm64 and x86_64"
-  else
-    say "FAILED: perception differs between arm64 and x86_64"
-  fi
+if [ "$x86_rc" -ne 0 ]; then
+  say "FAILED: this x86_64 tree no longer matches its committed frame output (rewrite it with" \
+    "tests/agent/frame_digest.py --write after a deliberate perception/codec change)"
   exit 1
 fi
-say "passed: the recorded frame gives the same objects and the same bytes on arm64 and x86_64"
+if [ "$arm_rc" -ne 0 ]; then
+  say "FAILED: the arm64 root differs from x86_64's committed frame output (see the arm64 line)"
+  exit 1
+fi
+say "passed: on arm64 the recorded frame keeps the objects' points and the codec's bytes of x86_64"

@@ -36,6 +36,7 @@ def hub_url() -> Iterator[str]:
 AGENT_ONLY = frozenset(
     {
         "tests/agent/test_config.py",
+        "tests/agent/test_frame_expected.py",
         "tests/agent/test_frugal.py",
         "tests/agent/test_link.py",
         "tests/agent/test_messages.py",

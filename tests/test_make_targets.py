@@ -38,3 +38,11 @@ def test_make_test_includes_the_arm_wheel_check() -> None:
     recipes = _recipes()
     assert "arm-wheels" in recipes["test"][0].split()
     assert any("scripts/check_arm_wheels.py" in ln for ln in recipes["arm-wheels"])
+
+
+def test_ci_runs_the_readme_test_command_then_the_arm64_target() -> None:
+    """`.ci/run` runs `make test` (the README's command) first, then `make test-arm64`."""
+    lines = [ln.strip() for ln in (ROOT / ".ci" / "run").read_text().splitlines()]
+    cmds = [ln for ln in lines if ln.startswith("make ")]
+    assert cmds == ["make test", "make test-arm64"], cmds
+    assert any("scripts/test_arm64.sh" in ln for ln in _recipes()["test-arm64"])
