@@ -358,6 +358,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-real", action="store_true", help="skip the real depth inputs")
     ap.add_argument("--no-v2", action="store_true", help="skip the version-2 codec's rows")
     ap.add_argument("--inputs", nargs="+", help="only inputs whose name starts with one of these")
+    ap.add_argument("--no-anchors", action="store_true",
+                    help="only robocloud (v3, its numpy decoder) and v2: no Draco, zstd, PCL or "
+                    "depth-image anchors (a quick v3-vs-v2 run)")  # fmt: skip
     args = ap.parse_args(argv)
     from bench import codec_depth
     from bench.codec_pcl.pcl_bench import PclBench, print_summary, ratios_vs_pcl
@@ -387,7 +390,8 @@ def main(argv: list[str] | None = None) -> int:
         except ImportError as exc:
             print(f"note: no version-2 rows ({exc})", file=sys.stderr)
     budgets = [b / 1e3 for b in args.budgets_mm]
-    pcl = None if args.no_pcl else PclBench.load()  # None (noted) without libpcl-dev/cmake/g++
+    # None (noted) without libpcl-dev/cmake/g++
+    pcl = None if args.no_pcl or args.no_anchors else PclBench.load()
     rows: list[dict[str, Any]] = []
     for budget in budgets:
         for cloud in clouds:
@@ -403,12 +407,13 @@ def main(argv: list[str] | None = None) -> int:
                 if old is not None:
                     new.append(bench_organized(cloud, budget, args.repeats, "auto", old,
                                                "robocloud-v2"))  # fmt: skip
-            if cloud.name.startswith("real-"):
-                new += codec_depth.anchor_rows(cloud, budget, args.repeats, _paired_ms, _row)
-            new += bench_draco(cloud, budget, args.repeats)
-            new.append(bench_zstd(cloud, budget, max(1, args.repeats // 3)))
-            if not cloud.name.startswith("real-"):
-                new += pcl.rows(cloud, budget, args.repeats) if pcl else []
+            if not args.no_anchors:
+                if cloud.name.startswith("real-"):
+                    new += codec_depth.anchor_rows(cloud, budget, args.repeats, _paired_ms, _row)
+                new += bench_draco(cloud, budget, args.repeats)
+                new.append(bench_zstd(cloud, budget, max(1, args.repeats // 3)))
+                if not cloud.name.startswith("real-"):
+                    new += pcl.rows(cloud, budget, args.repeats) if pcl else []
             for r in new:
                 r["budget_mm"] = budget * 1e3
             rows += new

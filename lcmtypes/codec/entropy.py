@@ -18,7 +18,6 @@ alphabets learn faster (and the decoder's CDF search is shorter).
 from __future__ import annotations
 
 import functools
-import itertools
 import math
 from collections.abc import Callable
 from typing import Any
@@ -280,15 +279,9 @@ def encode(
     contexts: npt.NDArray[Any],
     model: AdaptiveModel,
 ) -> None:
-    """Append `symbols` (ints in 0..alphabet-1) coded under `contexts` to range encoder `enc`.
-
-    All contexts and chunks at once (the decoder goes chunk by chunk, `decode`): one 2-D
-    `bincount` gives every chunk's histogram, and the counts before chunk j of a context are
-    its carried counts plus a cumulative sum over j, taken for all contexts together along the
-    chunk axis (contexts with fewer chunks add zeros) — the same sequential float additions as
-    one update per chunk, so the tables are bit-identical to the decoder's. Only the young
-    chunks that get a smoother's pseudo-counts are visited one by one; then one
-    `encode_chunks` call takes every chunk of every context, in decode order."""
+    """Append `symbols` (ints in 0..alphabet-1) coded under `contexts` to range encoder `enc`:
+    per context its chunks' tables (`_tables`, the decoder's order of operations), then one
+    `encode_chunks` call for them (the symbols were range-checked once here)."""
     if symbols.shape[0] == 0:
         return
     alpha = model.alphabet
@@ -296,51 +289,33 @@ def encode(
     grouped = symbols[order].astype(np.intp)
     if int(grouped.min()) < 0 or int(grouped.max()) >= alpha:
         raise CodecError(f"symbol outside its alphabet of {alpha}")
-    ctxs = np.flatnonzero(per_ctx)
-    ctx_list = ctxs.tolist()
-    ns = per_ctx[ctxs].tolist()
-    tot0 = [model.totals[c] for c in ctx_list]
-    layouts = [_chunk_lens(n, t) for n, t in zip(ns, tot0, strict=True)]
-    ks = np.array([len(lo) for lo in layouts], np.int64)
-    all_lens = tuple(itertools.chain.from_iterable(layouts))  # context-major = decode order
-    m, n_chunks, max_k = len(ctx_list), len(all_lens), int(ks.max())
-    lens = np.array(all_lens, np.int64)
-    ii = np.repeat(np.arange(m), ks)  # chunk -> its context's position
-    jj = np.arange(n_chunks) - np.repeat(np.cumsum(ks) - ks, ks)  # chunk -> index in context
-    bins = np.repeat(np.arange(0, n_chunks * alpha, alpha), lens)
-    bins += grouped
-    cum = np.zeros((max_k + 1, m, alpha), np.float64)
-    cum[0] = model.counts[ctxs]
-    cum[jj + 1, ii] = np.bincount(bins, minlength=n_chunks * alpha).reshape(n_chunks, alpha)
-    np.cumsum(cum, axis=0, out=cum)
-    tot = np.zeros((max_k + 1, m), np.float64)
-    tot[0] = tot0
-    tot[jj + 1, ii] = lens
-    np.cumsum(tot, axis=0, out=tot)
-    smoother, below = model.smoother, model.smooth_below
-    if smoother is not None:  # young contexts: the smoother's pseudo-counts (`probabilities`)
-        young = np.flatnonzero(tot[0] < below).tolist()
-        tots = tot.T.tolist()
-        for i in young:
-            if ns[i] > model.smooth_max_batch:
-                continue
-            rows, extra = cum[:, i], None
-            for j, t in enumerate(tots[i][: int(ks[i])]):
-                if not t < below:
-                    break
-                if extra is None or not model.smooth_once:
-                    extra = smoother(rows[j], t)
-                rows[j] += extra
-    enc.encode_chunks(grouped, cum[jj, ii], all_lens)
-    last = np.arange(m)
-    counts, totals = cum[ks, last], tot[ks, last]
-    cap = model.carry_cap
-    over = totals > cap
-    if over.any():
-        counts[over] *= (cap / totals[over])[:, None]
-    model.counts[ctxs] = counts
-    for c, t, o in zip(ctx_list, totals.tolist(), over.tolist(), strict=True):
-        model.totals[c] = cap if o else t
+    start = 0
+    for ctx in np.flatnonzero(per_ctx).tolist():
+        n = int(per_ctx[ctx])
+        seg = grouped[start : start + n]
+        start += n
+        probs, lens, counts, total = _tables(model, ctx, seg)
+        enc.encode_chunks(seg, probs, lens, check=False)
+        model._carry(ctx, counts, total)
+
+
+def _tables(
+    model: AdaptiveModel, c: int, seg: npt.NDArray[np.intp]
+) -> tuple[npt.NDArray[np.float64], tuple[int, ...], npt.NDArray[np.float64], float]:
+    """(tables (k, alphabet), chunk lengths, counts and total after the batch) of one
+    context's chunks, chunk by chunk as the decoder computes them (bit-identical floats)."""
+    n, total = seg.shape[0], model.totals[c]
+    lens = _chunk_lens(n, total)
+    probs = np.empty((len(lens), model.alphabet), np.float64)
+    counts = model.counts[c].copy()
+    model.start_context()
+    pos = 0
+    for j, ln in enumerate(lens):
+        probs[j] = model.probabilities(counts, total, n)
+        counts += np.bincount(seg[pos : pos + ln], minlength=model.alphabet)
+        total += ln
+        pos += ln
+    return probs, lens, counts, total
 
 
 def decode(dec: Any, contexts: npt.NDArray[Any], model: AdaptiveModel) -> npt.NDArray[np.int32]:

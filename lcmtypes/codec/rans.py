@@ -136,16 +136,22 @@ class Encoder:
         self.encode_chunks(symbols, p.reshape(1, -1), (symbols.shape[0],))
 
     def encode_chunks(
-        self, symbols: npt.NDArray[np.integer], probs: F64, lens: tuple[int, ...]
+        self,
+        symbols: npt.NDArray[np.integer],
+        probs: F64,
+        lens: tuple[int, ...],
+        *,
+        check: bool = True,
     ) -> None:
         """Consecutive chunks of `symbols` (lengths `lens`, each ≥ 1, summing to the symbol
         count), chunk j under the probabilities `probs[j]` — the same stream as one `encode`
-        call per chunk. Neither array may be modified afterwards (no copies are made)."""
+        call per chunk. Neither array may be modified afterwards (no copies are made).
+        check=False: the caller has checked that every symbol is inside the alphabet."""
         if probs.ndim != 2 or probs.shape[0] != len(lens) or sum(lens) != symbols.shape[0]:
             raise CodecError("encode_chunks: chunk lengths do not match symbols and tables")
         if symbols.shape[0] == 0:
             return
-        if int(symbols.min()) < 0 or int(symbols.max()) >= probs.shape[1]:
+        if check and (int(symbols.min()) < 0 or int(symbols.max()) >= probs.shape[1]):
             raise CodecError(f"symbol outside its alphabet of {probs.shape[1]}")
         self._parts.append((probs.shape[1], probs, symbols, lens))
         self._n += symbols.shape[0]

@@ -224,10 +224,10 @@ def _models() -> list[AdaptiveModel]:
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 2**31))
 def test_batched_entropy_encode_is_the_per_chunk_stream(seed: int) -> None:
-    """`entropy.encode` codes all contexts' chunks at once (cumulative counts over a chunk
-    axis, smoothers only on young chunks): the stream must be byte-identical to coding chunk
-    by chunk, over several batches (carried counts, carry caps, smoothers, smooth_once), or
-    the decoder — which goes chunk by chunk — would read other tables."""
+    """`entropy.encode` builds a context's chunk tables in one array and hands them to
+    `encode_chunks` in one call: the tables must be bit-identical (not just close) to coding
+    chunk by chunk, over several batches (carried counts, carry caps, smoothers, smooth_once),
+    or the decoder — which goes chunk by chunk — would read other tables."""
     import copy
 
     from lcmtypes.codec import entropy
