@@ -309,6 +309,11 @@ class LinkConfig:
     heartbeat_s: status_t period.
     hub_token_file: file holding this robot's token for an off-loopback tcpq hub ("" = none;
         loopback hubs need none). docs/security.md.
+    failover_urls: LCM URLs of the site's other edges, each its own endpoint (hub); empty = one
+        edge. The link watches its edge's RC_STATUS heartbeat and, when none came for
+        `failover_after_s`, moves to the next endpoint and re-sends the views of its open
+        requests there (docs/scale.md, two edges for one site).
+    failover_after_s: heartbeat silence before failing over (the edge beats every 1 s).
     """
 
     ack_timeout_s: float = 0.5
@@ -323,6 +328,8 @@ class LinkConfig:
     heartbeat_s: float = 1.0
     crop_pad_px: int = 8
     hub_token_file: str = ""
+    failover_urls: tuple[str, ...] = ()
+    failover_after_s: float = 3.0
 
     def __post_init__(self) -> None:
         _check(0.0 < self.ack_timeout_s <= 60.0, "link.ack_timeout_s", "must be in (0, 60]")
@@ -342,6 +349,14 @@ class LinkConfig:
         )
         _check(0.05 <= self.heartbeat_s <= 60.0, "link.heartbeat_s", "must be in [0.05, 60]")
         _check(0 <= self.crop_pad_px <= 200, "link.crop_pad_px", "must be in 0..200")
+        _check(
+            all(isinstance(u, str) and u.split("://")[0] in ("memq", "tcpq", "udpm")
+                for u in self.failover_urls),
+            "link.failover_urls", "must be LCM URLs (tcpq://, udpm://, memq://)",
+        )  # fmt: skip
+        _check(
+            0.2 <= self.failover_after_s <= 600.0, "link.failover_after_s", "must be in [0.2, 600]"
+        )
 
 
 @dataclass(frozen=True)

@@ -65,7 +65,9 @@ class Daemon:
         self.once = once
         self.stamper = Stamper(cfg.agent.robot_id)
         self.lock = threading.Lock()
-        self.link = EdgeLink(bus, self.stamper, cfg.link, lock=self.lock)
+        self.link = EdgeLink(
+            bus, self.stamper, cfg.link, lock=self.lock, failover=cfg.link.failover_urls
+        )
         self.mission = Mission(cfg, base, camera, self.link, self.stamper)
         self.link.on_wait = self._kick
         self.stop = threading.Event()

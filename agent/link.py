@@ -11,6 +11,13 @@ With active recognition the mission also reads the edge's interim answers (RC_IN
 (`channels.for_robot`). With
 `hub_token_file` set, the link presents that token to an off-loopback tcpq hub (docs/security.md).
 
+**Two edges for one site** (`link.failover_urls`): every edge is its own LCM endpoint. The link
+watches its edge's RC_STATUS heartbeat; after `failover_after_s` without one it moves to the next
+endpoint (the one that beat last, else the next in turn), re-sends there every view of its open
+requests (their results had not come), and keeps listening on the endpoints it used before: the
+first result of a request counts, a second one (the old edge back, or two edges answering) is
+dropped and counted (`duplicate_results`). The result wait restarts at a failover.
+
 A refused publish (the hub restarting) is counted and treated like a lost message; LCM's tcpq
 provider reconnects on a later publish. All bus access goes through one lock so that the
 supervisor can publish heartbeats while the mission thread waits; waits call `on_wait()` about
@@ -22,8 +29,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import Counter
-from collections.abc import Callable
+from collections import Counter, deque
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,7 +40,7 @@ from agent.messages import Stamper
 from lcmtypes import channels
 from lcmtypes.errors import WireError
 from lcmtypes.hub_auth import present_token, read_token_file
-from lcmtypes.robocloud import interim_t, result_t, view_ack_t, view_t
+from lcmtypes.robocloud import interim_t, result_t, status_t, view_ack_t, view_t
 from lcmtypes.transport import Bus
 
 log = logging.getLogger(__name__)
@@ -66,6 +73,8 @@ class EdgeLink:
         lock: threading.Lock | None = None,
         on_wait: Callable[[], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        failover: Sequence[str] = (),
+        open_bus: Callable[[str], Bus] | None = None,
     ) -> None:
         self.bus = bus
         self.stamper = stamper
@@ -78,19 +87,33 @@ class EdgeLink:
         self._acks: dict[tuple[str, int], list[Any]] = {}
         self._results: dict[str, Any] = {}
         self._interims: dict[str, Any] = {}  # request id -> the latest interim_t
+        self._answered: deque[str] = deque(maxlen=256)  # closed requests: late results are dups
+        self._sent: dict[str, dict[int, view_t]] = {}  # the views of open requests (re-sent)
         self._last_publish_warning = -1e9
-        if config.hub_token_file:  # first, so LCM re-sends it first after every reconnect
+        # the site's edges: [this bus's url, *failover]; buses opened when first needed
+        self.endpoints = [bus.url, *failover]
+        self.buses: list[Bus | None] = [bus] + [None] * len(failover)
+        self.active = 0
+        self._open_bus = open_bus or (lambda url: Bus(url, role="agent"))
+        self._beats = [clock()] * len(self.endpoints)  # last edge heartbeat per endpoint
+        self._attach(bus, 0)
+
+    def _attach(self, bus: Bus, index: int) -> None:
+        if self.cfg.hub_token_file:  # first, so LCM re-sends it first after every reconnect
             try:
-                present_token(bus.lc, read_token_file(config.hub_token_file))
+                present_token(bus.lc, read_token_file(self.cfg.hub_token_file))
             except WireError as exc:
                 raise ConfigError(f"link.hub_token_file: {exc}") from exc
         # this robot's own channels: the edge answers each robot on RC_*.<robot_id>
-        ack_ch = channels.for_robot(channels.RC_VIEW_ACK, stamper.robot_id)
-        result_ch = channels.for_robot(channels.RC_RESULT, stamper.robot_id)
+        ack_ch = channels.for_robot(channels.RC_VIEW_ACK, self.stamper.robot_id)
+        result_ch = channels.for_robot(channels.RC_RESULT, self.stamper.robot_id)
         bus.subscribe(channels.exact(ack_ch), view_ack_t, self._on_ack)
         bus.subscribe(channels.exact(result_ch), result_t, self._on_result)
-        interim_ch = channels.for_robot(channels.RC_INTERIM, stamper.robot_id)
+        interim_ch = channels.for_robot(channels.RC_INTERIM, self.stamper.robot_id)
         bus.subscribe(channels.exact(interim_ch), interim_t, self._on_interim)
+        if len(self.endpoints) > 1:  # the heartbeat watch costs every RC_STATUS on the bus
+            bus.subscribe(channels.exact(channels.RC_STATUS), status_t,
+                          lambda msg: self._on_status(msg, index))  # fmt: skip
 
     # --- inbound -------------------------------------------------------------------------------
     def _on_ack(self, msg: Any) -> None:
@@ -100,10 +123,67 @@ class EdgeLink:
         self._acks.setdefault((msg.request_id, int(msg.view_index)), []).append(msg)
 
     def _on_result(self, msg: Any) -> None:
-        if msg.request_id not in self._open:
+        rid = msg.request_id
+        if rid in self._results or (rid not in self._open and rid in self._answered):
+            self.counters["duplicate_results"] += 1  # the first answer counts
+            log.info("request %s: a second result (from %s) dropped", rid, msg.header.sender_id)
+            return
+        if rid not in self._open:
             self.counters["foreign_results"] += 1
             return
-        self._results[msg.request_id] = msg
+        self._results[rid] = msg
+        self._sent.pop(rid, None)  # answered: nothing to re-send at a failover
+
+    def _on_status(self, msg: Any, index: int) -> None:
+        if msg.daemon == "edge":
+            self._beats[index] = self.clock()
+
+    # --- failover --------------------------------------------------------------------------------
+    def _await_failover(self) -> bool:
+        """A view got no acknowledgement at all: with other edges configured, wait until the
+        heartbeat watch has judged this edge (failing over if it is silent). True if it did."""
+        if len(self.endpoints) < 2:
+            return False
+        before = self.counters["failovers"]
+        left = self._beats[self.active] + self.cfg.failover_after_s - self.clock() + 0.5
+        self._wait_for(lambda: self.counters["failovers"] != before, max(0.0, left))
+        return self.counters["failovers"] != before
+
+    def _watch(self) -> None:
+        """Fail over when the active edge's heartbeat stopped (only with failover endpoints)."""
+        if len(self.endpoints) < 2:
+            return
+        now = self.clock()
+        if now - self._beats[self.active] <= self.cfg.failover_after_s:
+            return
+        others = [i for i in range(len(self.endpoints)) if i != self.active]
+        alive = [i for i in others if now - self._beats[i] <= self.cfg.failover_after_s]
+        target = max(alive, key=lambda i: self._beats[i]) if alive else others[0]
+        bus = self.buses[target]
+        if bus is None:
+            try:
+                bus = self._open_bus(self.endpoints[target])
+                self._attach(bus, target)
+            except (WireError, OSError) as exc:
+                self.counters["failover_errors"] += 1
+                log.warning("failover to %s failed: %s", self.endpoints[target], exc)
+                self._beats[self.active] = now  # try again after another silence
+                return
+            self.buses[target] = bus
+        log.warning(
+            "edge on %s silent for %.1f s: failing over to %s, re-sending %d open requests",
+            self.endpoints[self.active], now - self._beats[self.active],
+            self.endpoints[target], len(self._sent),
+        )  # fmt: skip
+        self.active, self.bus = target, bus
+        self._beats[target] = now  # give the new edge a full period before judging it
+        self.counters["failovers"] += 1
+        for views in list(self._sent.values()):
+            for msg in list(views.values()):
+                msg.attempt = int(msg.attempt) + 1
+                msg.header = self.stamper.header(channels.RC_VIEW)
+                if self.publish(channels.RC_VIEW, msg):
+                    self.counters["failover_resends"] += 1
 
     def _on_interim(self, msg: Any) -> None:
         if msg.request_id not in self._open:
@@ -135,7 +215,10 @@ class EdgeLink:
         end = self.clock() + timeout_s
         while True:
             with self.lock:
-                self.bus.drain()
+                for bus in self.buses:  # the endpoints used before still answer (dups dropped)
+                    if bus is not None:
+                        bus.drain()
+            self._watch()  # outside the lock: a failover publishes (under the lock)
             if self.on_wait is not None:
                 self.on_wait()
             left = end - self.clock()
@@ -159,7 +242,10 @@ class EdgeLink:
         self._open.add(request_id)
 
     def close_request(self, request_id: str) -> None:
+        if request_id in self._open and request_id in self._results:
+            self._answered.append(request_id)
         self._open.discard(request_id)
+        self._sent.pop(request_id, None)
         self._results.pop(request_id, None)
         self._interims.pop(request_id, None)
         for key in [k for k in self._acks if k[0] == request_id]:
@@ -173,7 +259,9 @@ class EdgeLink:
         times. Never raises on a missing ack: the outcome says what happened."""
         key = (msg.request_id, int(msg.view_index))
         self.open_request(msg.request_id)
-        sends = 0
+        if len(self.endpoints) > 1:  # kept until the result: re-sent to the next edge
+            self._sent.setdefault(msg.request_id, {})[int(msg.view_index)] = msg
+        sends = extra = 0
         while True:
             msg.attempt = sends
             msg.header = self.stamper.header(channels.RC_VIEW)
@@ -200,7 +288,10 @@ class EdgeLink:
                 self.pump(self.cfg.busy_backoff_s)
                 continue
             self.counters["ack_timeouts"] += 1
-            if sends > self.cfg.max_resends:
+            if sends > self.cfg.max_resends + extra:
+                if self._await_failover():  # the edge died: the next one gets the same budget
+                    extra = sends
+                    continue
                 log.warning("view %s/%d: no acknowledgement after %d sends", *key, sends)
                 return ViewOutcome(NO_ACK, sends, "no acknowledgement")
             log.info("view %s/%d: no acknowledgement, re-sending", *key)
@@ -225,8 +316,16 @@ class EdgeLink:
         """The fused result_t of a request, or None after the bound (result_timeout_s)."""
         self.open_request(request_id)
         bound = self.cfg.result_timeout_s if timeout_s is None else timeout_s
-        if self._wait_for(lambda: request_id in self._results, bound):
-            self.counters["results"] += 1
-            return self._results[request_id]
-        self.counters["result_timeouts"] += 1
-        return None
+        while True:
+            failovers = self.counters["failovers"]
+
+            def done(n: int = failovers) -> bool:
+                return request_id in self._results or self.counters["failovers"] != n
+
+            if self._wait_for(done, bound):
+                if request_id in self._results:
+                    self.counters["results"] += 1
+                    return self._results[request_id]
+                continue  # failed over: the new edge gets the whole bound
+            self.counters["result_timeouts"] += 1
+            return None

@@ -88,7 +88,7 @@ class HubLimits:
     max_message: int = MAX_DATA
     max_channel: int = MAX_CHANNEL
     max_subscriptions: int = 64
-    max_clients: int = 256
+    max_clients: int = 1024  # one connection per robot of a fleet (docs/scale.md)
 
     def __post_init__(self) -> None:
         if not 0 < self.max_message <= self.max_queue_bytes:
@@ -401,6 +401,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-queue-messages", type=int, default=10_000)
     p.add_argument("--max-message-mb", type=float, default=MAX_DATA / 2**20)
     p.add_argument("--stall-timeout", type=float, default=5.0, help="s before a stuck client goes")
+    p.add_argument(
+        "--max-clients",
+        type=int,
+        default=HubLimits.max_clients,
+        help="connections at once (a fleet: one per robot, plus the edge and monitors)",
+    )
     p.add_argument("--new-token", action="store_true", help="print a fresh token and exit")
     return p
 
@@ -424,6 +430,7 @@ def build(args: argparse.Namespace) -> tuple[list[str], Hub]:
         max_queue_messages=args.max_queue_messages,
         max_message=int(args.max_message_mb * 2**20),
         stall_timeout_s=args.stall_timeout,
+        max_clients=args.max_clients,
     )
     return hosts, Hub(limits, policy)
 

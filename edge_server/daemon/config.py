@@ -107,7 +107,7 @@ class WorkConfig:
     worker_nice: int = 10
     queue_size: int = 64
     robot_queue_size: int = 16
-    max_open_requests: int = 256
+    max_open_requests: int = 2048  # a fleet keeps ~1 object open per robot (docs/scale.md)
     robot_open_requests: int = 32
     view_timeout_s: float = 5.0
     heartbeat_s: float = 1.0

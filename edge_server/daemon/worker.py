@@ -146,7 +146,8 @@ def recognise(cloud: bytes, view_index: int, max_points: int = 400_000) -> ViewO
     t0 = time.perf_counter()
     assert _recognizer is not None, "worker not initialised"
     try:
-        points, _colors = codec.decode(cloud, max_points=max_points)
+        # shape only: the recogniser never reads colour (skipping it: ~1/3 of a view's time)
+        points, _ = codec.decode(cloud, max_points=max_points, colours=False)
     except CodecError as exc:
         return ViewOutcome(None, "bad_payload", str(exc), None, 0, 0.0, _ms(t0))
     t1 = time.perf_counter()

@@ -67,6 +67,8 @@ class MapService:
         pairs, removed, top = self._store.load()
         self._instances: dict[int, Instance] = build(pairs, removed)
         self._next_id = top + 1
+        self.duplicates = 0  # fused requests already stored (a re-send to the site's other edge)
+        self.reloads = 0  # rebuilt from the store after another writer committed
         self.grids = GridLayer(self._store, grid_resolution_m, grid_save_every)
         self._frames: list[str] = sorted(
             {i.map_frame for i in self._instances.values()} | set(self.grids.frames())
@@ -144,7 +146,7 @@ class MapService:
             raise MapError("add_views needs at least one view")
         group = [self._observation(robot_id, map_frame, label, source, confidence, xyz, vi,
                                    request_id, stamp) for vi, xyz in views]  # fmt: skip
-        return self._commit(group)
+        return self._commit(group, dedupe=True)  # one fused request is stored once
 
     def _observation(
         self,
@@ -172,10 +174,30 @@ class MapService:
             self._m.rejected()
             raise MapError(f"observation rejected: {e}") from e
 
-    def _commit(self, group: list[Observation]) -> tuple[Instance, bool]:
-        with self._write_lock:
+    def _commit(self, group: list[Observation], dedupe: bool = False) -> tuple[Instance, bool]:
+        """Merge and store `group` in one transaction. When another edge of the site committed
+        to the same store meanwhile, the in-memory map is rebuilt from the store first (so both
+        edges keep one map); with `dedupe`, a request already stored is not stored again."""
+        chosen: list[tuple[Instance, bool]] = []
+
+        def choose(loaded: Any, existing: int | None) -> tuple[int, bool]:
+            if loaded is not None:
+                self._reload(loaded)
+            if existing is not None and existing in self._instances:
+                chosen.append((self._instances[existing], False))
+                return existing, False
             inst, created = merge_group(self._instances, group, self.merge_radius_m, self._next_id)
-            self._store.add_observations(inst.instance_id, created, group)
+            chosen.append((inst, created))
+            return inst.instance_id, created
+
+        with self._write_lock:
+            _id, _new, duplicate = self._store.commit_group(group, choose, dedupe)
+            inst, created = chosen[-1]
+            if duplicate:
+                self.duplicates += 1
+                log.info("map: request %s of %s already stored (instance %d): not stored again",
+                         group[0].request_id, group[0].robot_id, inst.instance_id)  # fmt: skip
+                return inst, False
             before = self._instances.get(inst.instance_id)
             with self._state_lock:
                 snapshot = dict(self._instances)
@@ -191,6 +213,19 @@ class MapService:
         self._m.observation(created, sum(not i.removed for i in snapshot.values()), len(group))
         self._notify(inst, "added" if created else "changed" if changed else "updated")
         return inst, changed
+
+    def _reload(self, loaded: Any) -> None:
+        """Another writer (the site's other edge) committed: rebuild the instances from it."""
+        pairs, removed, top = loaded
+        fresh = build(pairs, removed)
+        with self._state_lock:
+            self._instances = fresh
+            for frame in {i.map_frame for i in fresh.values()}:
+                self._touch_frame(frame)
+            self.revision += 1
+        self._next_id = max(self._next_id, top + 1)
+        self.reloads += 1
+        log.info("map: store changed by another writer; reloaded %d instances", len(fresh))
 
     def subscribe(self, listener: Listener) -> None:
         """Call `listener(instance, event)` after every committed change, event one of "added",

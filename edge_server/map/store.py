@@ -19,7 +19,7 @@ import logging
 import sqlite3
 import threading
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,7 +31,7 @@ from edge_server.sqlite_schema import migrate, set_user_version, user_version
 from edge_server.sqlite_tx import transaction
 
 log = logging.getLogger(__name__)
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 SYNC_MODES = ("FULL", "NORMAL", "EXTRA")
 
 _SCHEMA = """
@@ -73,11 +73,21 @@ def _v0_to_v1(db: sqlite3.Connection) -> None:
             db.execute(stmt)
 
 
-_STEPS = {0: _v0_to_v1}
+def _v1_to_v2(db: sqlite3.Connection) -> None:
+    """Version 2: observations found by (robot, request): a request already stored (by this edge
+    or by the site's other edge sharing the store) is not stored twice."""
+    db.execute(
+        "CREATE INDEX IF NOT EXISTS observations_request ON observations(robot_id, request_id)"
+    )
+
+
+_STEPS = {0: _v0_to_v1, 1: _v1_to_v2}
 """Forward migrations: _STEPS[v] takes a file from schema v to v + 1 (sqlite_schema.migrate);
-version 1 is the schema above. A new version adds a step here and a test from the previous
+version 1 is the schema above, version 2 adds the (robot_id, request_id) index. A new version
+adds a step here and a test from the previous
 version's CREATE statements (tests/edge_server/test_store_schema.py)."""
 
+Loaded = tuple[list[tuple[int, Observation]], list[int], int]  # pairs, removed ids, largest id
 _OBS_COLS = "robot_id, map_frame, label, source, confidence, x, y, z, view_index, request_id, stamp"
 
 
@@ -154,6 +164,11 @@ class MapStore:
             self._release_owner()
             raise
         self.synchronous = sync
+        # PRAGMA data_version changes when another connection (the site's other edge, or the
+        # knowledge store in the same file) committed; the largest row ids say whether that
+        # commit added to the map
+        self._data_version = int(self._db.execute("PRAGMA data_version").fetchone()[0])
+        self._known = self._top_ids(self._db)
 
     def _tx(self, what: str) -> contextlib.AbstractContextManager[sqlite3.Connection]:
         return transaction(self._db, self._lock, f"{self.path}: {what} failed")
@@ -191,7 +206,73 @@ class MapStore:
                      *o.xyz, o.view_index, o.request_id, o.stamp),
                 )  # fmt: skip
                 ids.append(int(cur.lastrowid or 0))
+            self._known = (max(self._known[0], *ids), max(self._known[1], instance_id))
             return ids
+
+    def commit_group(
+        self,
+        observations: Sequence[Observation],
+        choose: Callable[[Loaded | None, int | None], tuple[int, bool]],
+        dedupe: bool,
+    ) -> tuple[int, bool, bool]:
+        """Store one fused request's observations in one write transaction, coherent with other
+        writers of the same file (two edges of a site sharing it on one host):
+
+        - `choose(loaded, existing)` decides the instance: `loaded` is the store's content
+          re-read inside the transaction when another connection committed since this one last
+          looked (else None), `existing` the instance already holding this robot's request
+          (`dedupe`; else None). It returns (instance id, new instance?).
+        - A request already stored is not stored again (nothing written).
+
+        Returns (instance id, new instance, duplicate)."""
+        if not observations:
+            raise StorageError("commit_group needs at least one observation")
+        o = observations[0]
+        with self._tx("add observations") as db:
+            version = int(db.execute("PRAGMA data_version").fetchone()[0])
+            loaded = None
+            if version != self._data_version:
+                self._data_version = version
+                top = self._top_ids(db)
+                if top != self._known:  # the other edge added observations: re-read the map
+                    loaded = self._load_from(db)
+                    self._known = top
+            existing = None
+            if dedupe:
+                row = db.execute(
+                    "SELECT instance_id FROM observations WHERE robot_id = ? AND request_id = ?"
+                    " LIMIT 1",
+                    (o.robot_id, o.request_id),
+                ).fetchone()
+                existing = int(row[0]) if row else None
+            instance_id, new = choose(loaded, existing)
+            if existing is not None:
+                return existing, False, True
+            if new:
+                db.execute(
+                    "INSERT INTO instances(id, map_frame, created) VALUES (?, ?, ?)",
+                    (instance_id, o.map_frame, time.time()),
+                )
+            last = 0
+            for ob in observations:
+                cur = db.execute(
+                    f"INSERT INTO observations(instance_id, {_OBS_COLS}) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (instance_id, ob.robot_id, ob.map_frame, ob.label, ob.source, ob.confidence,
+                     *ob.xyz, ob.view_index, ob.request_id, ob.stamp),
+                )  # fmt: skip
+                last = int(cur.lastrowid or 0)
+            self._known = (max(self._known[0], last), max(self._known[1], instance_id))
+            return instance_id, new, False
+
+    @staticmethod
+    def _top_ids(db: sqlite3.Connection) -> tuple[int, int]:
+        """The largest observation and instance ids (index look-ups, not scans)."""
+        row = db.execute(
+            "SELECT (SELECT COALESCE(MAX(id), 0) FROM observations),"
+            " (SELECT COALESCE(MAX(id), 0) FROM instances)"
+        ).fetchone()
+        return int(row[0]), int(row[1])
 
     def set_removed(self, instance_ids: Iterable[int]) -> int:
         """Flag instances as removed (observations stay); returns how many changed."""
@@ -208,12 +289,19 @@ class MapStore:
             else:
                 db.execute("DELETE FROM grids WHERE map_frame = ?", (map_frame,))
 
-    def load(self) -> tuple[list[tuple[int, Observation]], list[int], int]:
+    def load(self) -> Loaded:
         """(instance_id, observation) pairs in commit order, removed ids, the largest id (0)."""
-        rows = self._query(f"SELECT id, instance_id, {_OBS_COLS} FROM observations ORDER BY id")
-        pairs = [(s.instance_id, s.observation) for s in self._stored(rows)]
-        removed = [int(r[0]) for r in self._query("SELECT id FROM instances WHERE removed = 1")]
-        top = self._query("SELECT COALESCE(MAX(id), 0) FROM instances")[0][0]
+        with self._lock:
+            try:
+                return self._load_from(self._db)
+            except sqlite3.Error as e:
+                raise StorageError(f"{self.path}: query failed: {e}") from e
+
+    def _load_from(self, db: sqlite3.Connection) -> Loaded:
+        rows = db.execute(f"SELECT id, instance_id, {_OBS_COLS} FROM observations ORDER BY id")
+        pairs = [(s.instance_id, s.observation) for s in self._stored(list(rows.fetchall()))]
+        removed = [int(r[0]) for r in db.execute("SELECT id FROM instances WHERE removed = 1")]
+        top = db.execute("SELECT COALESCE(MAX(id), 0) FROM instances").fetchone()[0]
         return pairs, removed, int(top)
 
     def observations(self, instance_id: int | None = None) -> list[StoredObservation]:

@@ -166,8 +166,13 @@ def decode(
     *,
     max_points: int = DEFAULT_MAX_POINTS,
     max_output_bytes: int = DEFAULT_MAX_OUTPUT_BYTES,
+    colours: bool = True,
 ) -> tuple[F64, U8 | None]:
     """Decompress to ((N, 3) float64 points in metres, (N, 3) uint8 colours or None).
+
+    colours=False skips the colour stream (None comes back): the edge's recogniser reads shape
+    only, and the colour stream was a third of its per-view time (docs/scale.md). The checksum
+    still covers the whole body.
 
     Raises CodecError for anything malformed: unknown version, truncation, bad checksum,
     inconsistent counts, or claims over `max_points` / `max_output_bytes`.
@@ -181,7 +186,7 @@ def decode(
         empty = np.zeros((0, 3), dtype=np.float64)
         return empty, (np.zeros((0, 3), dtype=np.uint8) if head.colour_bits else None)
     if head.grid is not None:
-        return grid.decode_grid(head, body)
+        return grid.decode_grid(head, body, colours=colours)
     split = head.geom_bytes
     gdec = entropy.Decoder(body[:split])
     voxels, siblings = octree.decode_levels(gdec, head.depth, head.n_voxels)
@@ -195,19 +200,19 @@ def decode(
         codes = np.repeat(voxels, counts)
         points = np.repeat(points, counts, axis=0)
     gdec.finish()
-    if head.colour_bits == 0:
+    if head.colour_bits == 0 or not colours:
         return points, None
     if head.colour_bytes == 0:
         raise CodecError("colour stream missing")
     cdec = entropy.Decoder(body[split:])
     try:
-        colours = attributes.decode_colour(cdec, codes, head.colour_bits)
+        rgb = attributes.decode_colour(cdec, codes, head.colour_bits)
         cdec.finish()
     except CodecError:
         raise
     except Exception as exc:
         raise CodecError(f"colour stream is corrupt: {exc}") from exc
-    return points, colours
+    return points, rgb
 
 
 def stream_sizes(data: bytes) -> dict[str, int]:

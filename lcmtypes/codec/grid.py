@@ -184,8 +184,9 @@ def _candidates(
     return out
 
 
-def decode_grid(head: Header, body: memoryview) -> tuple[F64, U8 | None]:
-    """Decode the body of an organized payload whose header `head` is already validated."""
+def decode_grid(head: Header, body: memoryview, colours: bool = True) -> tuple[F64, U8 | None]:
+    """Decode the body of an organized payload whose header `head` is already validated
+    (colours=False: the geometry only)."""
     g = head.grid
     assert g is not None
     split = head.geom_bytes
@@ -206,7 +207,7 @@ def decode_grid(head: Header, body: memoryview) -> tuple[F64, U8 | None]:
     np.multiply(xs[uu], z, out=points[:, 0])
     np.multiply(ys[vv], z, out=points[:, 1])
     points[:, 2] = z
-    if head.colour_bits == 0:
+    if head.colour_bits == 0 or not colours:
         return points, None
     if head.colour_bytes == 0:
         raise CodecError("colour stream missing")
@@ -214,9 +215,9 @@ def decode_grid(head: Header, body: memoryview) -> tuple[F64, U8 | None]:
     bits = head.colour_bits
     shift = 8 - bits
     half = (1 << shift) >> 1
-    colours = np.empty((points.shape[0], 3), dtype=np.uint8)
+    rgb = np.empty((points.shape[0], 3), dtype=np.uint8)
     planes = [p[crop] for p in colour_grid.decode_colour(cdec, crop.shape, geo, bits)]
     cdec.finish()
     for c, channel in enumerate(colour_grid.channels_from_planes(planes, bits)):
-        colours[:, c] = (channel << shift) | half
-    return points, colours
+        rgb[:, c] = (channel << shift) | half
+    return points, rgb

@@ -122,7 +122,9 @@ def test_map_store_opens_todays_schema_and_keeps_its_data(tmp_path: Path) -> Non
     assert [o.observation.label for o in st.observations()] == ["mug"]
     st.close()
     con = sqlite3.connect(db)
-    assert con.execute("PRAGMA user_version").fetchone()[0] == MAP_VERSION
+    assert con.execute("PRAGMA user_version").fetchone()[0] == MAP_VERSION == 2
+    indexes = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'index'")}
+    assert "observations_request" in indexes  # version 2: one fused request is stored once
     con.close()
 
 

@@ -55,6 +55,26 @@ def test_object_mask_and_colour_bits() -> None:
     assert part["geometry"] < whole["geometry"]
 
 
+def test_shape_only_decode_skips_colour_and_keeps_the_points() -> None:
+    """The edge decodes shape only (colours=False): the same points, no colour, for both the
+    organized and the octree codecs; the checksum still guards the skipped colour bytes."""
+    from lcmtypes.codec import encode
+
+    mask = FRAME.ids == 1
+    organized = encode_organized(FRAME.depth, FRAME.color, intrinsics=K, mask=mask, colour_bits=5)
+    sel = mask & (FRAME.depth > 0)
+    octree = encode(_reference(FRAME.depth, mask), FRAME.color[sel], resolution=0.002)
+    for data in (organized, octree):
+        pts, cols = decode(data)
+        shape, none = decode(data, colours=False)
+        assert cols is not None and none is None
+        assert np.array_equal(pts, shape)
+        bad = bytearray(data)
+        bad[-1] ^= 0xFF  # the last byte is colour: skipped, still refused by the checksum
+        with pytest.raises(CodecError):
+            decode(bytes(bad), colours=False)
+
+
 @settings(max_examples=30, deadline=None)
 @given(
     seed=st.integers(min_value=0, max_value=2**31),

@@ -204,3 +204,13 @@ def test_per_robot_channel_names() -> None:
     while lc.handle_timeout(10) > 0:
         pass
     assert got == ["RC_RESULT.r-1_a", "RC_VIEW_ACK", "RC_VIEW_ACK.z"]
+
+
+def test_a_fleet_fits_the_default_client_limit_and_the_flag_raises_it() -> None:
+    """One connection per robot: 300 robots (bench/fleet.py) plus the edge and monitors fit the
+    default, and --max-clients sets the limit (256 used to refuse robot 256 onwards)."""
+    from lcmtypes.hub import _parser, build
+
+    assert HubLimits().max_clients >= 300 + 8
+    _hosts, hub = build(_parser().parse_args(["--max-clients", "2048"]))
+    assert hub.limits.max_clients == 2048
