@@ -51,6 +51,7 @@ import psutil  # noqa: E402
 
 from lcmtypes import channels  # noqa: E402
 from lcmtypes import robocloud as rc  # noqa: E402
+from lcmtypes.transport import no_delay  # noqa: E402
 
 PY = sys.executable
 ENV = dict(os.environ, PYTHONPATH=str(ROOT))
@@ -145,7 +146,9 @@ def start_hub(tmp: Path, port: int) -> Proc:
     raise RuntimeError("hub did not start")
 
 
-def start_edge(tmp: Path, url: str, workers: int, nice: int, worker_nice: int) -> tuple[Proc, int]:
+def start_edge(
+    tmp: Path, url: str, workers: int, nice: int, worker_nice: int, profile: str = ""
+) -> tuple[Proc, int]:
     cfg = tmp / "edge.toml"
     cfg.write_text(
         f"""edge_id = "edge-fleet"
@@ -172,6 +175,18 @@ base_url = "http://127.0.0.1:9"
 """
     )
     cmd = [PY, "-m", "edge_server.daemon", "--config", str(cfg)]
+    if profile:  # the daemon's loop thread under cProfile (written when it stops)
+        cmd = [
+            PY,
+            "-m",
+            "cProfile",
+            "-o",
+            profile,
+            "-m",
+            "edge_server.daemon",
+            "--config",
+            str(cfg),
+        ]
     if nice:
         cmd = ["nice", "-n", str(nice), *cmd]
     edge = Proc(cmd, tmp / "edge.log")
@@ -242,6 +257,7 @@ class SimRobot:
     def __init__(self, name: str, url: str, loop: asyncio.AbstractEventLoop) -> None:
         self.name, self.loop = name, loop
         self.lc = lcm.LCM(url)
+        no_delay(self.lc)  # as the agent's Bus does (Nagle off: docs/scale.md)
         self.acks: dict[tuple[str, int], asyncio.Future[int]] = {}
         self.results: dict[str, asyncio.Future[Any]] = {}
         self.lc.subscribe(channels.exact(channels.for_robot(channels.RC_VIEW_ACK, name)), self._ack)
@@ -362,6 +378,43 @@ def pct(values: list[float], q: float) -> float | None:
     return round(s[min(len(s) - 1, int(q * len(s)))], 1)
 
 
+def ping(reps: int = 5, n: int = 200) -> dict[str, Any]:
+    """Round trips through the hub (one 3 KB message each way between two LCM clients), with
+    LCM's default socket (Nagle on) and with TCP_NODELAY (what `Bus` sets): p50/p99 per rep."""
+    import select
+
+    port = free_port()
+    tmp = Path(tempfile.mkdtemp(prefix="fleet-ping-"))
+    hub = start_hub(tmp, port)
+    out: dict[str, Any] = {"default": [], "nodelay": []}
+    try:
+        for rep in range(reps):
+            for mode in ("default", "nodelay"):
+                a, b = lcm.LCM(f"tcpq://127.0.0.1:{port}"), lcm.LCM(f"tcpq://127.0.0.1:{port}")
+                if mode == "nodelay":
+                    no_delay(a), no_delay(b)
+                got: list[float] = []
+                tag = f"{mode}{rep}"
+                b.subscribe(f"PING{tag}", lambda _c, d, b=b, tag=tag: b.publish(f"PONG{tag}", d))
+                a.subscribe(f"PONG{tag}", lambda _c, _d, got=got: got.append(time.perf_counter()))
+                time.sleep(0.3)
+                rtt = []
+                for _ in range(n):
+                    k, t = len(got), time.perf_counter()
+                    a.publish(f"PING{tag}", b"y" * 3000)
+                    while len(got) == k and time.perf_counter() < t + 1.0:
+                        ready, _, _ = select.select([a.fileno(), b.fileno()], [], [], 0.1)
+                        for fd in ready:
+                            (a if fd == a.fileno() else b).handle_timeout(0)
+                    if len(got) > k:
+                        rtt.append((got[-1] - t) * 1000.0)
+                out[mode].append({"p50_ms": pct(rtt, 0.5), "p99_ms": pct(rtt, 0.99), "n": len(rtt)})
+    finally:
+        hub.stop()
+    out["loadavg"] = [round(x, 2) for x in os.getloadavg()]
+    return out
+
+
 # ---- the bench -----------------------------------------------------------------------------------
 async def bench(args: argparse.Namespace) -> dict[str, Any]:
     meta = json.loads(FIXTURE.with_suffix(".json").read_text())
@@ -371,7 +424,9 @@ async def bench(args: argparse.Namespace) -> dict[str, Any]:
     port = free_port()
     url = f"tcpq://127.0.0.1:{port}"
     hub = start_hub(tmp, port)
-    edge, http_port = start_edge(tmp, url, args.workers, args.edge_nice, args.worker_nice)
+    edge, http_port = start_edge(
+        tmp, url, args.workers, args.edge_nice, args.worker_nice, args.edge_profile
+    )
     loop = asyncio.get_running_loop()
     n_max = max([*args.robots, args.rate_robots])
     robots: list[SimRobot] = []
@@ -493,6 +548,7 @@ def main() -> None:
     rec = sub.add_parser("record", help="build the views fixture from a demo's LCM log")
     rec.add_argument("log", type=Path)
     rec.add_argument("--time-scale", type=float, default=4.0, help="the demo's --time-scale")
+    sub.add_parser("ping", help="round trips through the hub, Nagle on vs TCP_NODELAY")
     p.add_argument("--json", action="store_true")
     p.add_argument("--robots", default="10,50,100,200,300,400")
     p.add_argument("--rates", default="10,15,20,25,30,40,50,60")
@@ -503,10 +559,14 @@ def main() -> None:
     )
     p.add_argument("--workers", type=int, default=0)
     p.add_argument("--edge-nice", type=int, default=0, help="nice -n for the edge (relative)")
+    p.add_argument("--edge-profile", default="", help="write the edge's cProfile stats here")
     p.add_argument("--worker-nice", type=int, default=10, help="work.worker_nice (shipped: 10)")
     args = p.parse_args()
     if args.cmd == "record":
         print(json.dumps(record(args.log, FIXTURE, args.time_scale), indent=1))
+        return
+    if args.cmd == "ping":
+        print(json.dumps(ping(), indent=1))
         return
     args.robots = [int(x) for x in args.robots.split(",") if x]
     args.rates = [float(x) for x in args.rates.split(",") if x]

@@ -81,6 +81,29 @@ def open_lcm(url: str) -> lcm.LCM:
         raise TransportError(f"cannot open LCM at {url!r}: {exc}") from exc
 
 
+def no_delay(lc: lcm.LCM) -> int:
+    """tcpq: set TCP_NODELAY on LCM's socket to the hub; returns the descriptor tuned (-1: none).
+
+    LCM's tcpq client writes a message as several small send()s and leaves Nagle's algorithm
+    on, so a message's tail waits for the hub's delayed ACK: measured on loopback, a ping through
+    the hub (one message each way) took p50 44 ms / p99 70 ms, and 0.07 / 0.24-0.39 ms with
+    TCP_NODELAY (bench/fleet.py, docs/scale.md). LCM opens a new socket when it reconnects, so
+    `Bus` re-applies this whenever the descriptor changes."""
+    fd = int(lc.fileno())
+    if fd < 0:
+        return -1
+    try:
+        sock = socket.fromfd(fd, socket.AF_INET, socket.SOCK_STREAM)  # a dup: closed below
+        try:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        finally:
+            sock.close()
+    except OSError as exc:  # not a TCP socket, or gone: nothing to tune
+        log.debug("TCP_NODELAY not set on descriptor %d: %s", fd, exc)
+        return -1
+    return fd
+
+
 def _listening(host: str, port: int) -> bool:
     try:
         with socket.create_connection((host, port), timeout=0.2):
@@ -158,14 +181,27 @@ class Bus:
         self.handler_errors: Counter[str] = Counter()
         self.published: Counter[str] = Counter()
         self._subs: list[Any] = []
+        self._tcp = parse_url(url).scheme == "tcpq"
+        self._tuned = no_delay(self.lc) if self._tcp else -1
+
+    def _retune(self) -> None:
+        """After LCM reconnected (a new socket): TCP_NODELAY on it too."""
+        if self._tcp and int(self.lc.fileno()) != self._tuned:
+            self._tuned = no_delay(self.lc)
 
     def publish(self, channel: str, msg: LcmMessage) -> None:
         versions.stamp(msg)
-        self.lc.publish(channel, msg.encode())
+        try:
+            self.lc.publish(channel, msg.encode())
+        finally:
+            self._retune()
         self.published[channel] += 1
 
     def publish_raw(self, channel: str, data: bytes) -> None:
-        self.lc.publish(channel, data)
+        try:
+            self.lc.publish(channel, data)
+        finally:
+            self._retune()
         self.published[channel] += 1
 
     def subscribe(self, channel: str, msg_type: Any, handler: Callable[[Any], None]) -> None:
@@ -197,6 +233,7 @@ class Bus:
         self._subs.append(sub)
 
     def fileno(self) -> int:
+        self._retune()
         return int(self.lc.fileno())
 
     def handle(self, timeout_s: float) -> bool:
