@@ -301,10 +301,10 @@ def test_2d_path_images_in_labels_on_the_map(tmp_path: Path, model_dir: Path, hu
                 bad.jpeg, bad.jpeg_size = b"RCIM-broken", 11
                 bus.publish(channels.RC_IMAGE, bad)
                 objects: list[Any] = []
-                for _ in range(600):
+                for _ in range(600):  # the frame's detections are stored one after another
                     body = json.loads(await get_text(port, "/map"))
                     objects = [o for f in body["frames"] for o in f["objects"]]
-                    if objects:
+                    if len(objects) >= 2:
                         break
                     await asyncio.sleep(0.1)
                 assert objects, "no 2D observation reached the map"
