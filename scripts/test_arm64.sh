@@ -138,7 +138,8 @@ fi
 # the project as a wheel (pure Python, built here), its dependencies from wheels only inside
 rm -rf "$RFS/work"
 mkdir -p "$RFS/work/robocloud" "$RFS/work/dist"
-for p in pyproject.toml README.md agent firmware_bridge lcmtypes edge_server tests; do
+# (deploy/: the example configs and units tests read; scripts/: the bindings' freshness check)
+for p in pyproject.toml README.md agent firmware_bridge lcmtypes edge_server tests deploy scripts; do
   cp -r "$HERE/$p" "$RFS/work/robocloud/"
 done
 find "$RFS/work/robocloud" -name __pycache__ -prune -exec rm -rf {} +
