@@ -299,6 +299,9 @@ class LinkConfig:
     max_resends: re-sends of one view without an acknowledgement (bounded).
     busy_backoff_s: wait after a BUSY acknowledgement before re-sending.
     result_timeout_s: wait for the fused result of one object after its last view.
+    result_poll_s: while waiting, re-send an acknowledged view of the object this often (0 = never):
+        a result lost on the way is sent again by the edge (its answer to the DUPLICATE), and an
+        edge that forgot the request (restarted) gets the object's views again.
     t_tol_ms: how long the edge may wait for the public cloud (a duration).
     send_crop: attach the JPEG colour crop to every view.
     send_images: the 2D path: publish the full frame (image_t) on every capture.
@@ -320,6 +323,7 @@ class LinkConfig:
     max_resends: int = 3
     busy_backoff_s: float = 0.2
     result_timeout_s: float = 15.0
+    result_poll_s: float = 4.0
     t_tol_ms: int = 2000
     send_crop: bool = True
     send_images: bool = False
@@ -336,6 +340,7 @@ class LinkConfig:
         _check(0 <= self.max_resends <= 20, "link.max_resends", "must be in 0..20")
         _check(self.busy_backoff_s >= 0.0, "link.busy_backoff_s", "must be >= 0")
         _check(self.result_timeout_s > 0.0, "link.result_timeout_s", "must be > 0")
+        _check(self.result_poll_s >= 0.0, "link.result_poll_s", "must be >= 0 (0 = never)")
         _check(0 <= self.t_tol_ms <= 600_000, "link.t_tol_ms", "must be in 0..600000")
         _check(
             0.0002 <= self.codec_resolution_m <= 0.05,
@@ -365,6 +370,8 @@ class BaseConfig:
 
     settle_s: wait after arriving at a viewpoint before capturing (wall seconds).
     time_scale: robot seconds per wall second (1 on a real robot; the emulator may run faster).
+    stop_guard: start the wheel guard (agent.guard), which stops the base the moment the agent's
+        process ends, kill -9 included.
     """
 
     port: str = "/dev/ttyUSB0"
@@ -372,6 +379,7 @@ class BaseConfig:
     move_timeout_s: float = 30.0
     settle_s: float = 0.3
     time_scale: float = 1.0
+    stop_guard: bool = True
 
     def __post_init__(self) -> None:
         _check(bool(self.port), "base.port", "must not be empty")

@@ -23,6 +23,7 @@ from types import FrameType
 from agent.config import AgentConfig, load_config
 from agent.devices import open_base, open_camera
 from agent.errors import AgentError, ConfigError, MissionAborted
+from agent.guard import start_guard
 from agent.link import EdgeLink
 from agent.messages import Stamper, pose_msg, status_msg
 from agent.mission import Mission, MissionReport, MobileBase
@@ -186,12 +187,15 @@ def run_daemon(cfg: AgentConfig, *, once: bool = False) -> int:
         log.error("base on %s: %s", cfg.base.port, exc)
         bus.close()
         return 1
+    guard = start_guard(cfg.base.port) if cfg.base.stop_guard else None
     try:
         camera = open_camera(cfg.camera)
     except FirmwareBridgeError as exc:
         log.error("camera: %s", exc)
         base.close()
         bus.close()
+        if guard is not None:
+            guard.close()
         return 1
     recording = None
     if cfg.agent.record_lcm:
@@ -217,6 +221,8 @@ def run_daemon(cfg: AgentConfig, *, once: bool = False) -> int:
         camera.close()
         base.close()
         bus.close()
+        if guard is not None:
+            guard.close()
         if hub is not None:
             hub.stop()
 

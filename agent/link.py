@@ -4,7 +4,13 @@ Every view is published on RC_VIEW and waited for on RC_VIEW_ACK for `ack_timeou
 acknowledgement it is re-sent (attempt 1, 2, …) at most `max_resends` times. A BUSY ack waits
 `busy_backoff_s` and re-sends (counted as a re-send); BAD_PAYLOAD is final (never re-sent);
 DUPLICATE means the edge already has the view. The fused result_t of a request is awaited up to
-a bound. Acks and results are matched by request id (only requests this link opened count).
+a bound; every `result_poll_s` of that wait the last acknowledged view is re-sent as a small
+skipped placeholder (a poll, one datagram): the edge answers a view of a request it has answered
+with DUPLICATE and the same result again (a result lost on the way: udpm loss, a long outage;
+the copy is recognised by its header and counted as `result_copies`), and an OK to a poll means
+the edge no longer knows the request (it restarted), so the object's other acknowledged views
+follow (the polled one stays a skipped view there). Acks and results are matched by request id
+(only requests this link opened count).
 
 With active recognition the mission also reads the edge's interim answers (RC_INTERIM:
 `await_interim`). Acks, interims and results arrive on this robot's own channels
@@ -18,8 +24,9 @@ requests (their results had not come), and keeps listening on the endpoints it u
 first result of a request counts, a second one (the old edge back, or two edges answering) is
 dropped and counted (`duplicate_results`). The result wait restarts at a failover.
 
-A refused publish (the hub restarting) is counted and treated like a lost message; LCM's tcpq
-provider reconnects on a later publish. All bus access goes through one lock so that the
+A refused publish (the hub restarting) is counted and treated like a lost message, and so is a
+failed receive (the dead socket; before bench/faults.py found it, that OSError ended the
+mission); LCM's tcpq provider reconnects on a later publish. All bus access goes through one lock so that the
 supervisor can publish heartbeats while the mission thread waits; waits call `on_wait()` about
 every 10 ms (the daemon's liveness kick).
 """
@@ -89,7 +96,9 @@ class EdgeLink:
         self._interims: dict[str, Any] = {}  # request id -> the latest interim_t
         self._answered: deque[str] = deque(maxlen=256)  # closed requests: late results are dups
         self._sent: dict[str, dict[int, view_t]] = {}  # the views of open requests (re-sent)
+        self._delivered: dict[str, dict[int, view_t]] = {}  # acked views, for result polls
         self._last_publish_warning = -1e9
+        self._last_receive_warning = -1e9
         # the site's edges: [this bus's url, *failover]; buses opened when first needed
         self.endpoints = [bus.url, *failover]
         self.buses: list[Bus | None] = [bus] + [None] * len(failover)
@@ -124,6 +133,13 @@ class EdgeLink:
 
     def _on_result(self, msg: Any) -> None:
         rid = msg.request_id
+        first = self._results.get(rid)
+        if first is not None and (first.header.seq, first.header.utime) == (
+            msg.header.seq,
+            msg.header.utime,
+        ):
+            self.counters["result_copies"] += 1  # the edge's answer to a poll, again
+            return
         if rid in self._results or (rid not in self._open and rid in self._answered):
             self.counters["duplicate_results"] += 1  # the first answer counts
             log.info("request %s: a second result (from %s) dropped", rid, msg.header.sender_id)
@@ -217,7 +233,7 @@ class EdgeLink:
             with self.lock:
                 for bus in self.buses:  # the endpoints used before still answer (dups dropped)
                     if bus is not None:
-                        bus.drain()
+                        self._drain(bus)
             self._watch()  # outside the lock: a failover publishes (under the lock)
             if self.on_wait is not None:
                 self.on_wait()
@@ -225,6 +241,16 @@ class EdgeLink:
             if left <= 0:
                 return
             time.sleep(min(0.01, left))
+
+    def _drain(self, bus: Bus) -> None:
+        try:
+            bus.drain()
+        except OSError as exc:  # the tcpq socket died (hub restart): LCM reconnects on a later
+            self.counters["receive_errors"] += 1  # publish (a result poll, a heartbeat)
+            now = self.clock()
+            if now - self._last_receive_warning > 5.0:
+                self._last_receive_warning = now
+                log.warning("receive failed: %s (edge or hub down?)", exc)
 
     def _wait_for(self, cond: Callable[[], bool], timeout_s: float) -> bool:
         end = self.clock() + timeout_s
@@ -246,6 +272,7 @@ class EdgeLink:
             self._answered.append(request_id)
         self._open.discard(request_id)
         self._sent.pop(request_id, None)
+        self._delivered.pop(request_id, None)
         self._results.pop(request_id, None)
         self._interims.pop(request_id, None)
         for key in [k for k in self._acks if k[0] == request_id]:
@@ -272,6 +299,8 @@ class EdgeLink:
             got = self._wait_for(self._ack_after(key, seen), self.cfg.ack_timeout_s)
             if got:
                 ack = self._acks[key][-1]
+                if ack.status in (view_ack_t.STATUS_OK, view_ack_t.STATUS_DUPLICATE):
+                    self._delivered.setdefault(msg.request_id, {})[key[1]] = msg
                 if ack.status == view_ack_t.STATUS_OK:
                     self.counters["acks_ok"] += 1
                     return ViewOutcome(ACKED, sends)
@@ -313,19 +342,63 @@ class EdgeLink:
         return self._interims.get(request_id)
 
     def await_result(self, request_id: str, timeout_s: float | None = None) -> Any | None:
-        """The fused result_t of a request, or None after the bound (result_timeout_s)."""
+        """The fused result_t of a request, or None after the bound (result_timeout_s); polls
+        every result_poll_s meanwhile (module docstring)."""
         self.open_request(request_id)
         bound = self.cfg.result_timeout_s if timeout_s is None else timeout_s
+        poll = self.cfg.result_poll_s
         while True:
             failovers = self.counters["failovers"]
 
             def done(n: int = failovers) -> bool:
                 return request_id in self._results or self.counters["failovers"] != n
 
-            if self._wait_for(done, bound):
-                if request_id in self._results:
-                    self.counters["results"] += 1
-                    return self._results[request_id]
-                continue  # failed over: the new edge gets the whole bound
+            end = self.clock() + bound
+            failed_over = False
+            while True:
+                left = end - self.clock()
+                if self._wait_for(done, max(0.0, min(left, poll) if poll > 0 else left)):
+                    if request_id in self._results:
+                        self.counters["results"] += 1
+                        return self._results[request_id]
+                    failed_over = True  # the new edge gets the whole bound
+                    break
+                if end - self.clock() <= 0:
+                    break
+                self._poll(request_id)
+            if failed_over:
+                continue
             self.counters["result_timeouts"] += 1
             return None
+
+    def _poll_msg(self, view: view_t) -> view_t:
+        """A poll: the acknowledged view as a skipped placeholder (no cloud, no crop), so that it
+        fits one datagram whatever the view's size (lossy udpm drops most multi-fragment ones).
+        The edge answers it by its ids before looking at any payload."""
+        msg = view_t.decode(view.encode())
+        msg.header = self.stamper.header(channels.RC_VIEW)
+        msg.skipped, msg.skip_reason = 1, "result poll"
+        msg.cloud, msg.cloud_size, msg.crop, msg.crop_size, msg.n_points = b"", 0, b"", 0, 0
+        return msg
+
+    def _poll(self, request_id: str) -> None:
+        """Poll with the last acknowledged view; if the edge takes it as new (OK: it forgot the
+        request and now holds that view as skipped), send the other acknowledged views again."""
+        views = self._delivered.get(request_id)
+        if not views:
+            return
+        self.counters["result_polls"] += 1
+        last = max(views)
+        key = (request_id, last)
+        seen = len(self._acks.get(key, []))
+        views[last].attempt = int(views[last].attempt) + 1
+        self.publish(channels.RC_VIEW, self._poll_msg(views[last]))
+        if not self._wait_for(self._ack_after(key, seen), self.cfg.ack_timeout_s):
+            return
+        if self._acks[key][-1].status != view_ack_t.STATUS_OK:
+            return  # DUPLICATE: the edge has the request (and re-sends its result if answered)
+        log.warning("request %s: the edge had forgotten it; re-sending its views", request_id)
+        self.counters["requests_resent"] += 1
+        for index in sorted(views):
+            if index != last:
+                self.send_view(views[index])

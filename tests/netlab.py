@@ -6,8 +6,10 @@ Multicast is routed on the veth only, so `udpm://...?ttl=1` reaches the other na
 further (docs/reliability.md, docs/wire.md).
 
 Faults this kernel can inject without netem (no sch_netem, no NFQUEUE here):
-- loss: an nftables `netdev` ingress filter on each veth end drops `numgen random` packets, i.e.
-  per IP packet (per fragment of a large datagram), in both directions;
+- loss: an nftables `netdev` ingress filter on each veth end drops `numgen random` packets coming
+  from the other end, i.e. per IP packet (per fragment of a large datagram), in both directions
+  (only the peer's: a namespace's own multicast, looped back to its local sockets, also passes
+  the veth's ingress hook and must not be dropped);
 - partition: the same filter dropping everything;
 - rate: a `tc tbf` queue on each veth end's egress;
 - delay, jitter, reordering: a userspace relay in the robot namespace between the robot's
@@ -112,12 +114,13 @@ class NetLab:
         _run("ip", "netns", "exec", ns, "nft", rule)
 
     # --- faults ---------------------------------------------------------------------------------
-    def _ends(self) -> tuple[tuple[str, str], tuple[str, str]]:
-        return (self.edge_ns, self.edge_dev), (self.robot_ns, self.robot_dev)
+    def _ends(self) -> tuple[tuple[str, str, str], tuple[str, str, str]]:
+        """(namespace, its veth end, the other end's address) for both ends."""
+        return (self.edge_ns, self.edge_dev, ROBOT_IP), (self.robot_ns, self.robot_dev, EDGE_IP)
 
     def clear(self) -> None:
         """No loss, no partition, no rate cap."""
-        for ns, dev in self._ends():
+        for ns, dev, _peer in self._ends():
             self.nft(ns, "flush chain netdev rcfault in")
             subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "del", "dev", dev, "root"],
                            capture_output=True, check=False)  # fmt: skip
@@ -127,29 +130,30 @@ class NetLab:
         """Drop `pct` % of the IP packets arriving at each end (both directions, independently)."""
         if not 0.0 <= pct <= 100.0:
             raise ValueError(f"loss {pct} % is not a percentage")
-        for ns, _dev in self._ends():
+        for ns, _dev, peer in self._ends():
             self.nft(ns, "flush chain netdev rcfault in")
             if pct > 0:
                 n = round(pct * 100)
-                self.nft(ns, f"add rule netdev rcfault in numgen random mod 10000 < {n} drop")
+                self.nft(ns, f"add rule netdev rcfault in ip saddr {peer} "
+                             f"numgen random mod 10000 < {n} drop")  # fmt: skip
         self.faults["loss_pct"] = pct
 
     def partition(self) -> None:
         """Nothing crosses the veth (both directions) until `heal`."""
-        for ns, _dev in self._ends():
+        for ns, _dev, peer in self._ends():
             self.nft(ns, "flush chain netdev rcfault in")
-            self.nft(ns, "add rule netdev rcfault in drop")
+            self.nft(ns, f"add rule netdev rcfault in ip saddr {peer} drop")
         self.faults["partition"] = 1.0
 
     def heal(self) -> None:
-        for ns, _dev in self._ends():
+        for ns, _dev, _peer in self._ends():
             self.nft(ns, "flush chain netdev rcfault in")
         self.faults.pop("partition", None)
         self.faults.pop("loss_pct", None)
 
     def rate(self, mbit: float, burst_bytes: int = 16_000, latency_ms: int = 400) -> None:
         """Cap each direction at `mbit` Mbit/s (token bucket on each end's egress)."""
-        for ns, dev in self._ends():
+        for ns, dev, _peer in self._ends():
             _run("ip", "netns", "exec", ns, "tc", "qdisc", "replace", "dev", dev, "root", "tbf",
                  "rate", f"{mbit * 1000:.0f}kbit", "burst", str(burst_bytes),
                  "latency", f"{latency_ms}ms")  # fmt: skip

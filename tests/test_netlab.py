@@ -183,3 +183,12 @@ def test_the_udpm_relay_delays_and_reorders_multicast(lab: NetLab) -> None:
         assert got["delay_min_s"] >= 0.100
         # held back 40 ms at 5 ms spacing: about a fifth of the datagrams are overtaken
         assert 0.08 <= got["out_of_order"] / 300 <= 0.32, got
+
+
+def test_loss_spares_a_namespaces_own_multicast_looped_back(lab: NetLab) -> None:
+    # the edge's own results, looped back to a local watcher, pass the veth's ingress hook too
+    lab.loss(20.0)
+    rx = _start(lab, "edge", "udp-recv", f"{GROUP}:7667", "--group", GROUP, "--iface", EDGE_IP,
+                "--idle-s", "0.5")  # fmt: skip
+    _send(lab, "edge", f"{GROUP}:7667", "--count", "500", "--rate-hz", "2000", "--ttl", "1")
+    assert _result(rx)["received"] == 500

@@ -4,6 +4,10 @@ Everything here runs on the event loop except recognition (a process pool sized 
 Every view is acknowledged on arrival: OK (queued), DUPLICATE (re-send of a view we have),
 BUSY (the work queue is full — the agent re-sends later; nothing is dropped silently) or
 BAD_PAYLOAD. Every request ends in exactly one result_t: a label, `unknown`, or an error code.
+A result can still be lost on the way (udpm loss, a link down longer than the publish retries):
+the agent re-sends an acknowledged view while it waits (its result poll), and a view of a request
+already answered is acknowledged DUPLICATE *and* answered with the same result_t again (kept as
+long as the request table remembers the request as done).
 """
 
 from __future__ import annotations
@@ -113,6 +117,9 @@ class EdgeService:
         self._images_in_flight = 0
         self._tasks: set[asyncio.Task[Any]] = set()
         self._seq: Counter[str] = Counter()
+        # results of requests the table remembers as done, re-published to a robot's result poll
+        self._answered: dict[tuple[str, str], Any] = {}
+        self._answered_cap = 256
         self._wake = asyncio.Event()
         self.started = time.monotonic()
         self.viz: Any = None  # edge_server.viz.live.LiveViz when [viz] rerun_path is set
@@ -226,6 +233,9 @@ class EdgeService:
         if ack is not Ack.OK:
             log.info("view %s/%s#%d: %s %s", robot, req, idx, ack.name, detail)
             self._ack(view, ack, detail)
+            answered = self._answered.get((robot, req))
+            if answered is not None and ack is Ack.DUPLICATE:  # the robot lost our result
+                self._republish(answered)
             return
         meta = self._meta(view, robot, now)
         if view.skipped:
@@ -512,6 +522,25 @@ class EdgeService:
         self.m_results.labels(source=_source_name(res.source)).inc()
         self.m_request_ms.observe((self.clock() - req.first_s) * 1000.0)
         self.counters["results"] += 1
+        self._keep_answer(req.key, res)
+
+    def _keep_answer(self, key: tuple[str, str], res: Any) -> None:
+        """Keep a sent result for re-publication while the table remembers its request as done
+        (pruned with the table: amortised O(1) per result)."""
+        self._answered[key] = res
+        if len(self._answered) > self._answered_cap:
+            for k in [k for k in self._answered if k not in self.table.done]:
+                del self._answered[k]
+            self._answered_cap = max(256, 2 * len(self._answered))
+
+    def _republish(self, res: Any) -> None:
+        """The same result_t again (same header: the robot can tell a copy from a new answer)."""
+        try:
+            self.bus.publish(channels.for_robot(channels.RC_RESULT, res.header.robot_id), res)
+            self.counters["results_republished"] += 1
+        except Exception as exc:  # the link is down: the robot polls again
+            self.counters["result_publish_errors"] += 1
+            log.warning("result of %s re-sent in vain: %s", res.request_id, exc)
 
     async def _result(self, req: Request[tuple[ViewOutcome, ViewMeta]]) -> Any:
         robot, request_id = req.key

@@ -30,7 +30,9 @@ class Received:
 @dataclass
 class StandInEdge:
     """drop_first_ack: (object_id, view_index) pairs whose first acknowledgement is lost.
-    busy_first: pairs whose first answer is BUSY. answer_results: publish result_t."""
+    busy_first: pairs whose first answer is BUSY. answer_results: publish result_t.
+    lose_results: that many results are "lost" (not published); a re-sent view of a request
+    already answered gets DUPLICATE and the result again, as the edge daemon does."""
 
     bus: Bus
     drop_first_ack: set[tuple[int, int]] = field(default_factory=set)
@@ -39,6 +41,9 @@ class StandInEdge:
     views: list[Received] = field(default_factory=list)
     dropped: list[tuple[int, int]] = field(default_factory=list)
     results_sent: list[str] = field(default_factory=list)
+    lose_results: int = 0
+    results_lost: list[str] = field(default_factory=list)
+    skips: list[tuple[str, int, str]] = field(default_factory=list)
     scans: int = 0
     poses: int = 0
     statuses: list[Any] = field(default_factory=list)
@@ -63,6 +68,11 @@ class StandInEdge:
         return h
 
     def _on_view(self, m: Any) -> None:
+        if m.skipped:  # placeholders are not modelled, except the link's result polls
+            self.skips.append((str(m.request_id), int(m.view_index), str(m.skip_reason)))
+            if m.skip_reason == "result poll":
+                self._answer(m)
+            return
         pts, _cols = decode_cloud(bytes(m.cloud))
         crop = images.decode_jpeg(bytes(m.crop)) if m.crop_size else None
         self.views.append(
@@ -82,6 +92,10 @@ class StandInEdge:
         if key in self.drop_first_ack and key not in self.dropped:
             self.dropped.append(key)
             return
+        self._answer(m)
+
+    def _answer(self, m: Any) -> None:
+        key = (int(m.object_id), int(m.view_index))
         ack = view_ack_t()
         ack.header = self._header(m.header.robot_id)
         ack.request_id = m.request_id
@@ -93,11 +107,21 @@ class StandInEdge:
             ack.detail = "queue full"
         elif m.view_index in have:
             ack.status = view_ack_t.STATUS_DUPLICATE
+            if m.request_id in self.results_lost and len(have) == m.view_count:
+                self.bus.publish(channels.for_robot(channels.RC_VIEW_ACK, m.header.robot_id), ack)
+                res = self.result(m, len(have))
+                self.bus.publish(channels.for_robot(channels.RC_RESULT, m.header.robot_id), res)
+                self.results_sent.append(m.request_id)
+                return
         else:
             ack.status = view_ack_t.STATUS_OK
             have.add(int(m.view_index))
         self.bus.publish(channels.for_robot(channels.RC_VIEW_ACK, m.header.robot_id), ack)
         if self.answer_results and len(have) == m.view_count and ack.status == 0:
+            if self.lose_results > 0:
+                self.lose_results -= 1
+                self.results_lost.append(m.request_id)
+                return
             res = self.result(m, len(have))
             self.bus.publish(channels.for_robot(channels.RC_RESULT, m.header.robot_id), res)
             self.results_sent.append(m.request_id)

@@ -157,3 +157,37 @@ def test_edge_hub_restart_is_survived() -> None:
     finally:
         agent_bus.close()
         hub.stop()
+
+
+POLLING = LinkConfig(
+    ack_timeout_s=0.05, max_resends=2, busy_backoff_s=0.01, result_timeout_s=2.0, result_poll_s=0.2
+)
+
+
+def test_a_lost_result_is_recovered_by_the_result_poll(bus: Bus) -> None:
+    # found by bench/faults.py: over udpm a lost result_t left the object unanswered
+    edge = StandInEdge(bus, lose_results=1)
+    link = EdgeLink(bus, Stamper("r0"), POLLING)
+    msg = _view()
+    assert link.send_view(msg).status == ACKED
+    res = link.await_result(msg.request_id)
+    assert res is not None and res.label == "thing1"
+    assert edge.results_lost == [msg.request_id] and edge.results_sent == [msg.request_id]
+    assert link.counters["result_polls"] >= 1 and link.counters["result_timeouts"] == 0
+
+
+def test_an_edge_that_forgot_the_request_gets_all_its_views_again(bus: Bus) -> None:
+    edge = StandInEdge(bus, answer_results=False)
+    link = EdgeLink(bus, Stamper("r0"), POLLING)
+    views = [_view(i, 2) for i in range(2)]
+    views[1].request_id = views[0].request_id
+    for v in views:
+        assert link.send_view(v).status == ACKED
+    edge._have.clear()  # the edge restarted (kill -9): it knows nothing of the request
+    edge.answer_results = True
+    res = link.await_result(views[0].request_id)
+    assert res is not None and res.views_received == 2
+    assert link.counters["requests_resent"] == 1
+    # view 1 came back as the poll (a skipped placeholder), view 0 was sent again in full
+    assert [s[1:] for s in edge.skips] == [(1, "result poll")]
+    assert [(v.view_index, v.n_decoded > 0) for v in edge.views[2:]] == [(0, True)]

@@ -40,6 +40,8 @@ def test_kill9_mid_drive_then_the_units_stop_command_stops_the_wheels(
     robot: dict[str, Any],  # noqa: F811
 ) -> None:
     emu = robot["emu"]
+    cfg: Path = robot["cfg"]  # the second line of defence alone: no wheel guard
+    cfg.write_text(cfg.read_text().replace("[base]\n", "[base]\nstop_guard = false\n"))
     proc = subprocess.Popen(
         [*_agent_cmd(), "--config", str(robot["cfg"])], cwd=ROOT, stderr=subprocess.DEVNULL
     )
@@ -73,6 +75,35 @@ def test_kill9_mid_drive_then_the_units_stop_command_stops_the_wheels(
         f"stop command {command_s:.2f} s; wheels at rest {wheels_stop_s:.2f} s after it started "
         f"({time.monotonic() - killed_at:.2f} s after the kill, 1 s of it waiting on purpose)"
     )
+
+
+def test_kill9_mid_drive_the_wheel_guard_stops_the_wheels_at_once(
+    robot: dict[str, Any],  # noqa: F811
+) -> None:
+    """The default: the agent's wheel guard (agent.guard) sees the death through its pipe and
+    stops the base itself, with no systemd. bench/faults.py (row agent_kill) times it."""
+    emu = robot["emu"]
+    proc = subprocess.Popen(
+        [*_agent_cmd(), "--config", str(robot["cfg"])], cwd=ROOT, stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while not _moving(emu.commanded_speeds(), 0.05):
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.005)
+        proc.kill()
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    dead = time.monotonic()
+    while _moving(emu.wheel_speeds(), 0.0):  # generous: the bench measures, the test checks
+        assert time.monotonic() - dead < 5, "wheels still turning 5 s after the agent died"
+        time.sleep(0.005)
+    assert emu.commanded_speeds() == (0.0, 0.0)
+    assert proc.stderr is not None
+    assert "wheel guard" in proc.stderr.read()  # the guard was there (its log line)
 
 
 def test_stop_command_reads_the_port_from_the_config(tmp_path: Path) -> None:

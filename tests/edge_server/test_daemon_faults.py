@@ -27,7 +27,7 @@ from lcmtypes.codec.header import HEADER_BYTES
 from lcmtypes.transport import Bus
 from tests.conftest import free_port
 from tests.edge_server.cloud_support import sim
-from tests.edge_server.daemon_support import build_model, edge_config, view_msg
+from tests.edge_server.daemon_support import build_model, edge_config, skipped_view_msg, view_msg
 from tests.edge_server.fault_support import Robot, copy_model, edge
 
 OK = rc.result_t.ERROR_NONE
@@ -204,6 +204,36 @@ def test_a_failed_map_write_is_reported_in_the_result(
             assert res.map_status == rc.result_t.MAP_FAILED
             assert "map: not stored" in res.detail
             assert e.service.counters["map_errors"] == 1
+            robot.bridge.stop()
+
+    asyncio.run(scenario())
+
+
+def test_a_view_re_sent_after_the_answer_gets_the_same_result_again(
+    tmp_path: Path, model_dir: Path, hub_url: str
+) -> None:
+    """A result lost on the way back (udpm loss; found by bench/faults.py) is recovered: the
+    robot's result poll re-sends a view, the edge answers DUPLICATE and re-publishes the result
+    (the same message: same header), and a new request is still answered once."""
+
+    async def scenario() -> None:
+        cfg = edge_config(tmp_path, model_dir, hub_url, NO_CLOUD)
+        async with edge(cfg) as e:
+            robot = Robot(Bus(hub_url), "rq")
+            await asyncio.sleep(0.3)
+            robot.send(one_view("rq", "q0"))
+            await robot.wait(lambda: len(robot.results) == 1, what="the result")
+            poll = skipped_view_msg("rq", "q0", 0, 1, "result poll")
+            poll.attempt = 1
+            robot.send(poll)  # the poll of a robot that lost the result (a skipped placeholder)
+            await robot.wait(lambda: len(robot.acks) == 2, what="the poll's ack")
+            assert robot.acks[1].status == rc.view_ack_t.STATUS_DUPLICATE
+            await robot.wait(lambda: len(robot.results) == 2, 10, "the result, again")
+            first, again = robot.results
+            assert (again.request_id, again.label) == (first.request_id, first.label)
+            assert (again.header.seq, again.header.utime) == (first.header.seq, first.header.utime)
+            assert e.service.counters["results"] == 1  # answered once, re-sent once
+            assert e.service.counters["results_republished"] == 1
             robot.bridge.stop()
 
     asyncio.run(scenario())
