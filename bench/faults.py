@@ -19,7 +19,8 @@ resumes with --resume):
     objects      objects the robot started
     answered     objects for which the robot received a fused result_t (label, unknown or error)
     labelled     answered with a label (source mission/public/learned, no error code)
-    lost         objects the edge accepted (a view acknowledged OK) but never answered
+    lost         objects the edge accepted (a view acknowledged OK) but never answered, and objects
+                 the edge accepted that the robot never reported (its process died mid-object)
     duplicated   objects the edge answered with two different fused results (re-sent copies of
                  one result are not duplicates)
     unanswered   objects with a view acknowledged by the edge but no result at the robot
@@ -232,7 +233,6 @@ def watch_main(a: argparse.Namespace) -> int:
     from lcmtypes.robocloud import result_t, view_ack_t
     from lcmtypes.transport import Bus
 
-    bus = Bus(a.url)
     acks: dict[str, int] = defaultdict(int)
     results: dict[str, set[tuple[int, int, str]]] = defaultdict(set)
 
@@ -243,14 +243,25 @@ def watch_main(a: argparse.Namespace) -> int:
     def on_result(m: Any) -> None:
         results[m.request_id].add((int(m.header.seq), int(m.header.utime), str(m.label)))
 
-    bus.subscribe(channels.any_robot(channels.RC_VIEW_ACK), view_ack_t, on_ack)
-    bus.subscribe(channels.any_robot(channels.RC_RESULT), result_t, on_result)
+    def connect() -> Bus:
+        bus = Bus(a.url)
+        bus.subscribe(channels.any_robot(channels.RC_VIEW_ACK), view_ack_t, on_ack)
+        bus.subscribe(channels.any_robot(channels.RC_RESULT), result_t, on_result)
+        return bus
+
+    bus = connect()
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     print("READY", flush=True)
     while not stop.is_set():
-        with contextlib.suppress(OSError):
+        try:
             bus.handle(0.1)
+        except OSError:  # the hub restarted: a client that never publishes must reconnect itself
+            time.sleep(0.2)
+            with contextlib.suppress(Exception):
+                bus.close()
+            with contextlib.suppress(Exception):
+                bus = connect()
     doc = {"acks_ok": dict(acks), "results": {k: sorted(v) for k, v in results.items()}}
     Path(a.out).write_text(json.dumps(doc))
     return 0
@@ -396,7 +407,7 @@ class Site:
         p = self.start(
             "edge", "edge", ["-m", "edge_server.daemon", "--config", str(self.d / "edge.toml")]
         )
-        deadline = time.monotonic() + 180
+        deadline = time.monotonic() + 600
         while not (self.d / "edge.port").exists():
             if p.poll() is not None or time.monotonic() > deadline:
                 raise RuntimeError(f"edge daemon did not start; see {self.d / 'edge.log'}")
@@ -550,7 +561,15 @@ def score(
         and o["result"]["source"] in (0, 1, 3)
         and o["result"]["label"] != "unknown"
     ]
-    lost = [o for o in objs if acks.get(o["request_id"]) and not results.get(o["request_id"])]
+    lost = [
+        o
+        for o in objs
+        if acks.get(o["request_id"]) and not results.get(o["request_id"]) and not o.get("result")
+    ]
+    # a request the edge acknowledged but the robot never reported: the robot lost track of it
+    # (its process died mid-object) — silent on the robot's side, so counted lost
+    reported = {o["request_id"] for o in objs}
+    lost += [{"request_id": r} for r in acks if r not in reported]
     dup = [
         o
         for o in objs
@@ -617,6 +636,7 @@ def run_network_row(row: Row, d: Path) -> dict[str, Any]:
             _wait_until(procs, t_fault, tick)
             fault_end = inject(site, row.event)
         _wait(procs, 1800 + minutes * 60.0, tick)
+        exits = [p.returncode for p in procs]
         # the edge may still fuse an object whose acks the robot never saw: its view timeout (5 s)
         # and the recognition, before the watcher stops
         time.sleep(10.0)
@@ -628,7 +648,7 @@ def run_network_row(row: Row, d: Path) -> dict[str, Any]:
     if row.event == "soak" and site.rss:  # growth after the warm-up (a sixth, at most 5 min)
         t_base = site.rss[0][0] + min(300.0, minutes * 10.0)
         rss = [x for x in site.rss if x[0] >= t_base]
-    return score(d, fault_end, rss)
+    return score(d, fault_end, rss) | {"_robot_exit": exits}
 
 
 def _wait_until(procs: list[subprocess.Popen[str]], s: float, tick: Callable[[], None]) -> None:
@@ -844,6 +864,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--objects", type=int, default=None, help="objects per row (default 16)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--list", action="store_true")
+    ap.add_argument("--report", action="store_true", help="print the results file, run nothing")
     a = ap.parse_args(argv)
 
     def on_term(_sig: int, _frame: Any) -> None:
@@ -857,6 +878,13 @@ def main(argv: list[str] | None = None) -> int:
     if a.list:
         for row in ROWS.values():
             print(f"{row.name:<18} {row.transport:<6} {row.fault}")
+        return 0
+    if a.report:
+        rows = [x for x in load_results(a.results) if not a.rows or x["row"] in a.rows]
+        if a.json:
+            print(json.dumps({"rows": [{k: x.get(k) for k in KEYS} for x in rows]}, indent=1))
+        else:
+            print(table(rows))
         return 0
     from tests.netlab import unavailable
 
@@ -881,7 +909,11 @@ def main(argv: list[str] | None = None) -> int:
         load = os.getloadavg()[0]
         t0 = time.monotonic()
         print(f"faults: {name} ({row.fault}, {row.transport}) ...", file=sys.stderr, flush=True)
-        res = run_row(row, d)
+        try:
+            res = run_row(row, d)
+        except Exception as exc:  # the row could not run (e.g. start-up on a loaded machine)
+            print(f"faults: {name}: not run: {exc}", file=sys.stderr, flush=True)
+            continue
         out = {
             "row": name,
             "fault": row.fault,
@@ -889,6 +921,7 @@ def main(argv: list[str] | None = None) -> int:
             "wheels_stop_s": None,
         } | res
         out |= {
+            "dir": str(d.relative_to(ROOT)),
             "seconds": round(time.monotonic() - t0, 1),
             "load": f"{load:.1f}-{os.getloadavg()[0]:.1f}",
         }

@@ -191,3 +191,52 @@ def test_an_edge_that_forgot_the_request_gets_all_its_views_again(bus: Bus) -> N
     # view 1 came back as the poll (a skipped placeholder), view 0 was sent again in full
     assert [s[1:] for s in edge.skips] == [(1, "result poll")]
     assert [(v.view_index, v.n_decoded > 0) for v in edge.views[2:]] == [(0, True)]
+
+
+def test_a_hub_restart_while_waiting_does_not_end_the_link() -> None:
+    # found by bench/faults.py (soak, hub restart): the dead tcpq socket's OSError from
+    # handle_timeout escaped await_result and ended the robot's mission
+    import socket
+    import time
+
+    from lcmtypes.transport import ensure_hub
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        url = f"tcpq://127.0.0.1:{s.getsockname()[1]}"
+    hub = ensure_hub(url)
+    assert hub is not None
+    robot_bus, edge_bus = Bus(url), Bus(url)
+    patient = LinkConfig(ack_timeout_s=1.0, result_timeout_s=30.0, result_poll_s=0.5)
+    link = EdgeLink(robot_bus, Stamper("r0"), patient)
+    edge = StandInEdge(edge_bus, lose_results=1)
+    pump = Pump(edge_bus)
+    pump.start()
+    time.sleep(0.3)
+    msg = _view()
+    try:
+        for _ in range(10):  # on a loaded machine the edge's subscription may reach the hub late
+            if link.send_view(msg).status == ACKED:
+                break
+        assert edge.results_lost == [msg.request_id]
+        hub.stop()  # the edge's hub restarts while the robot waits for the result
+        link.pump(0.3)  # the robot's socket is dead now: receiving fails
+        hub = ensure_hub(url)
+        assert hub is not None
+        pump.stop()  # the edge re-attaches with its state (the daemon's bridge does)
+        edge_bus.close()
+        edge_bus = Bus(url)
+        edge = StandInEdge(edge_bus)
+        edge._have[msg.request_id] = {0}
+        edge.results_lost.append(msg.request_id)
+        pump = Pump(edge_bus)
+        pump.start()
+        res = link.await_result(msg.request_id)  # the poll reconnects; the edge re-sends
+        assert res is not None and res.label == "thing1"
+        assert link.counters["receive_errors"] >= 1
+    finally:
+        pump.stop()
+        edge_bus.close()
+        robot_bus.close()
+        if hub is not None:
+            hub.stop()
