@@ -26,9 +26,9 @@ dropped and counted (`duplicate_results`). The result wait restarts at a failove
 
 A refused publish (the hub restarting) is counted and treated like a lost message, and so is a
 failed receive (the dead socket; before bench/faults.py found it, that OSError ended the
-mission); LCM's tcpq provider reconnects on a later publish. All bus access goes through one lock so that the
-supervisor can publish heartbeats while the mission thread waits; waits call `on_wait()` about
-every 10 ms (the daemon's liveness kick).
+mission); LCM's tcpq provider reconnects on a later publish. All bus access goes through one
+lock so that the supervisor can publish heartbeats while the mission thread waits; waits call
+`on_wait()` about every 10 ms (the daemon's liveness kick).
 """
 
 from __future__ import annotations
