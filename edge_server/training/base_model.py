@@ -55,6 +55,14 @@ class Base:
     cal_label: np.ndarray
     cal_source: np.ndarray
     sources: list[dict[str, Any]] = field(default_factory=list)
+    cal_novelty: np.ndarray | None = None  # openset.npz `novelty` (None: same as cal_score)
+    cal_voter: np.ndarray | None = None  # openset.npz `voter_score` (None: not calibrated)
+
+    def __post_init__(self) -> None:
+        if self.cal_novelty is None:
+            self.cal_novelty = self.cal_score.copy()
+        if self.cal_voter is None:
+            self.cal_voter = np.full(self.cal_score.shape, np.nan)
 
 
 def _onnx_support_vectors(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -80,6 +88,8 @@ def load_base(model_dir: Path) -> Base:
         matcher = ViewMatcher.load(model_dir / "matcher.npz")
         with np.load(model_dir / "openset.npz", allow_pickle=False) as z:
             cal_score, cal_label = z["score"].astype(np.float64), z["label"].astype(np.int64)
+            cal_nov = z["novelty"].astype(np.float64) if "novelty" in z.files else None
+            cal_vot = z["voter_score"].astype(np.float64) if "voter_score" in z.files else None
     except (OSError, KeyError, ValueError) as exc:
         raise ModelError(f"{model_dir}: not a complete model directory: {exc}") from exc
     f = matcher._table.shape[1] // 2
@@ -95,7 +105,7 @@ def load_base(model_dir: Path) -> Base:
             d["ho_label"].astype(np.int64), d["ho_source"].astype(np.int64),
             m_cent, m_std, matcher.labels.astype(np.int64), d["m_source"].astype(np.int64),
             cal_score, cal_label, d["cal_source"].astype(np.int64),
-            json.loads(str(d["sources"])),
+            json.loads(str(d["sources"])), cal_nov, cal_vot,
         )  # fmt: skip
     sv, sv_label = _onnx_support_vectors(model_dir / card["voter"]["file"])
     with np.load(model_dir / "voter_check.npz", allow_pickle=False) as z:
@@ -109,6 +119,7 @@ def load_base(model_dir: Path) -> Base:
         classes, str(card["other_class"]), card, sv, sv_label, sv_label.copy(), ho_feat,
         ho_label, ho_label.copy(), m_cent, m_std, matcher.labels.astype(np.int64),
         matcher.labels.astype(np.int64), cal_score, cal_label, cal_label.copy(), sources,
+        cal_nov, cal_vot,
     )  # fmt: skip
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import shutil
 import time
 from collections import Counter
 from pathlib import Path
@@ -125,8 +126,12 @@ def write_model(cand: Candidate, out_dir: Path, base_dir: Path, info: dict[str, 
         (b.ho_feat, b.ho_label), extra,
     )  # fmt: skip
     np.savez_compressed(out_dir / OPENSET, classes=np.array(classes), score=b.cal_score,
+                        novelty=np.asarray(b.cal_novelty), voter_score=np.asarray(b.cal_voter),
                         label=b.cal_label.astype(np.int16),
                         instance=b.cal_source.astype(np.int32))  # fmt: skip
+    neg = (card0["openset"].get("negatives") or {}).get("file")
+    if neg:  # the open-set negatives are class-free reference views: carried over as they are
+        shutil.copyfile(base_dir / str(neg), out_dir / str(neg))
     sec = dict(card0["openset"])
     sec["sha256"] = hashlib.sha256((out_dir / OPENSET).read_bytes()).hexdigest()
     sec["calibration"] = {
@@ -150,8 +155,8 @@ def run(
     t0 = time.time()
     install.check_target(out)
     base = load_base(base_dir)
-    base_voter = Recognizer.from_model_dir(base_dir, with_matcher=False).voter
-    cand = train(base, base_voter, sources, replace=replace)
+    base_rec = Recognizer.from_model_dir(base_dir)
+    cand = train(base, base_rec.voter, sources, replace=replace, negatives=base_rec.negatives)
     number, tmp = install.new_candidate(out)
     write_model(cand, tmp, base_dir, {"command": command})
     Recognizer.from_model_dir(tmp)  # loads: ONNX, matcher, card

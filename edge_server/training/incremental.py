@@ -28,7 +28,7 @@ import numpy as np
 
 from edge_server.errors import TrainingError
 from edge_server.recognition.matcher import set_stats
-from edge_server.recognition.onnx_voter import voter_features
+from edge_server.recognition.onnx_voter import pair_order, voter_features
 from edge_server.training.base_model import Base
 
 log = logging.getLogger(__name__)
@@ -131,6 +131,7 @@ def merge(base: Base, new: list[SourceViews], replace: bool) -> tuple[Base, list
         classes, base.other, base.card, cat(feat).astype(np.float32), cat(lab), cat(src),
         cat(hf).astype(np.float32), cat(hl), cat(hs), cat(mc), cat(ms), cat(ml), cat(msrc),
         base.cal_score[cm], c_l, c_s, sources,
+        np.asarray(base.cal_novelty)[cm], np.asarray(base.cal_voter)[cm],
     )  # fmt: skip
     missing = [c for c in classes if not np.any(merged.sv_label == cidx[c])]
     if missing:
@@ -144,18 +145,63 @@ def _fit(feat: np.ndarray, label: np.ndarray, c: float, gamma: float) -> Any:
     return train_svc(feat, label, c=c, gamma=gamma)
 
 
-def calibrate(m: Base, new: list[SourceViews], new_idx: list[int]) -> None:
-    """Append the new sources' calibration novelties to `m` (see the module doc)."""
-    scores, labels, srcs = [m.cal_score], [m.cal_label], [m.cal_source]
+def min_decision(svc: Any, feats: np.ndarray, c: int) -> np.ndarray:
+    """(N,) the smallest one-vs-one decision "for" class c (the open-set voter score is minus
+    this: edge_server/recognition/openset.py)."""
+    if feats.shape[0] == 0:
+        return np.zeros(0)
+    dec = np.asarray(svc.decision_function(feats))
+    k = len(svc.classes_)
+    cols = [dec[:, p] if i == c else -dec[:, p]
+            for p, (i, j) in enumerate(pair_order(k)) if c in (i, j)]  # fmt: skip
+    out: np.ndarray = np.min(np.stack(cols, axis=1), axis=1)
+    return out
+
+
+@dataclass(eq=False)
+class OpenSet:
+    """What the model's open-set confidence needs to score a view (card `openset` section)."""
+
+    kind: str  # "novelty" | "ratio"
+    negatives: Any  # ReferenceViews | None
+    threshold: float
+    voter: bool
+
+    def ref_distance(self, m: Base, q_sets: np.ndarray) -> np.ndarray:
+        """Distance to the nearest non-known reference view: the other class's matcher rows
+        and the negatives (as Recognizer.classify_view)."""
+        other = m.m_label == m.classes.index(m.other)
+        d = _eq1(q_sets, m.m_cent[other], m.m_std[other])
+        if self.negatives is not None:
+            d = np.minimum(d, [self.negatives.min_distance(x) for x in q_sets])
+        return d
+
+    def score(self, novelty: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        if self.kind != "ratio":
+            return novelty
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out: np.ndarray = np.where(ref > 0, novelty / ref, np.inf)
+        return out
+
+
+def calibrate(
+    m: Base, new: list[SourceViews], new_idx: list[int], svcs: dict[int, Any], osc: OpenSet
+) -> None:
+    """Append the new sources' calibration views to `m` (see the module doc). svcs: per source
+    the voter fitted without it (leave-one-mesh-out), else the candidate itself."""
+    scores, nov_all, vot_all = [m.cal_score], [np.asarray(m.cal_novelty)], [np.asarray(m.cal_voter)]
+    labels, srcs = [m.cal_label], [m.cal_source]
     per_label = Counter(s.label for s in new)
     for s, k in zip(new, new_idx, strict=True):
         lab = m.classes.index(s.label)
         in_label = m.m_label == lab
         if s.planar_sets.shape[0] and per_label[s.label] >= 2:
+            q, q_esf = s.planar_sets, s.planar_esf
             rows = in_label & (m.m_source != k)
-            nov = _eq1(s.planar_sets, m.m_cent[rows], m.m_std[rows])
+            nov = _eq1(q, m.m_cent[rows], m.m_std[rows])
         else:  # one source: leave-one-view-out among its own views (planar, else training)
-            q = s.planar_sets if s.planar_sets.shape[0] else s.train_sets
+            q, q_esf = (s.planar_sets, s.planar_esf) if s.planar_sets.shape[0] else (
+                s.train_sets, s.train_esf)  # fmt: skip
             stats = [set_stats(x) for x in q]
             cent = np.stack([c for c, _ in stats])
             std = np.stack([d for _, d in stats])
@@ -165,29 +211,51 @@ def calibrate(m: Base, new: list[SourceViews], new_idx: list[int]) -> None:
                 if len(stats) > 1 else np.inf
                 for i in range(len(stats))
             ])  # fmt: skip
-        nov = nov[np.isfinite(nov)]
-        scores.append(nov)
-        labels.append(np.full(nov.size, lab))
-        srcs.append(np.full(nov.size, k))
+        sc = osc.score(nov, osc.ref_distance(m, q))
+        vot = -min_decision(svcs[k], voter_features(q_esf), lab)
+        ok = np.isfinite(sc)
+        scores.append(sc[ok])
+        nov_all.append(nov[ok])
+        vot_all.append(vot[ok])
+        labels.append(np.full(int(ok.sum()), lab))
+        srcs.append(np.full(int(ok.sum()), k))
     m.cal_score = np.concatenate(scores)
+    m.cal_novelty = np.concatenate(nov_all)
+    m.cal_voter = np.concatenate(vot_all)
     m.cal_label = np.concatenate(labels).astype(np.int64)
     m.cal_source = np.concatenate(srcs).astype(np.int64)
 
 
+def _pv(pool: np.ndarray, x: float) -> float:
+    if not np.isfinite(x) or pool.size == 0:
+        return 0.0
+    return (1 + pool.size - int(np.searchsorted(pool, x, side="left"))) / (pool.size + 1)
+
+
 def _lomo_sets(
-    m: Base, svc_k: Any, s: SourceViews, k: int, threshold: float
+    m: Base, svc_k: Any, s: SourceViews, k: int, osc: OpenSet
 ) -> tuple[list[bool], list[bool]]:
     """Four-view sets of a left-out mesh: (doubtful, right) per set, p-values pooled among the
-    calibration views of the other sources."""
+    calibration views of the other sources (shape p, and the voter's p when calibrated)."""
     lab = m.classes.index(s.label)
-    pred = np.asarray(svc_k.predict(voter_features(s.planar_esf)))
-    pool = np.sort(m.cal_score[m.cal_source != k])
+    feats = voter_features(s.planar_esf)
+    pred = np.asarray(svc_k.predict(feats))
+    keep = m.cal_source != k
+    pool = np.sort(m.cal_score[keep])
+    vpool = np.sort(np.asarray(m.cal_voter)[keep])
+    vpool = vpool[np.isfinite(vpool)]
+    ref = osc.ref_distance(m, s.planar_sets)
     p = []
     for r, w in enumerate(pred):
+        if m.classes[int(w)] == m.other:
+            p.append(0.5)
+            continue
         rows = (m.m_label == w) & (m.m_source != k)
-        n = _eq1(s.planar_sets[r : r + 1], m.m_cent[rows], m.m_std[rows])[0]
-        ge = pool.size - int(np.searchsorted(pool, n, side="left"))
-        p.append(0.5 if m.classes[int(w)] == m.other else (1 + ge) / (pool.size + 1))
+        n = _eq1(s.planar_sets[r : r + 1], m.m_cent[rows], m.m_std[rows])
+        pr = _pv(pool, float(osc.score(n, ref[r : r + 1])[0]))
+        if osc.voter and vpool.size and pr > 0:
+            pr = min(pr, _pv(vpool, float(-min_decision(svc_k, feats[r : r + 1], int(w))[0])))
+        p.append(pr)
     doubtful, right = [], []
     by_view = {int(v): r for r, v in enumerate(s.planar_view)}
     for start in range(4):
@@ -197,18 +265,23 @@ def _lomo_sets(
         names = Counter(int(pred[r]) for r in rs)
         w, cnt = names.most_common(1)[0]
         conf = sum(p[r] for r in rs if pred[r] == w) / len(rs) if cnt / len(rs) >= 0.5 else 0.0
-        doubtful.append(bool(conf < threshold or m.classes[w] == m.other))
+        doubtful.append(bool(conf < osc.threshold or m.classes[w] == m.other))
         right.append(w == lab)
     return doubtful, right
 
 
-def train(base: Base, base_voter: Any, new: list[SourceViews], replace: bool = False) -> Candidate:
+def train(
+    base: Base, base_voter: Any, new: list[SourceViews], replace: bool = False,
+    negatives: Any = None,
+) -> Candidate:  # fmt: skip
     """Merge, fit, check (leave-one-mesh-out for new labels with ≥ 2 meshes), calibrate."""
     if not new:
         raise TrainingError("nothing to train: no new views")
     vcard = base.card["voter"]
     c, gamma = float(vcard["C"]), float(vcard["gamma"])
-    threshold = float(base.card["openset"]["threshold"])
+    sec = base.card["openset"]
+    threshold = float(sec["threshold"])
+    osc = OpenSet(str(sec.get("score", "novelty")), negatives, threshold, bool(sec.get("voter")))
     m, new_idx = merge(base, new, replace)
     svc = _fit(m.sv_feat, m.sv_label, c, gamma)
     # old classes: held-out views of base sources, base voter vs candidate
@@ -233,23 +306,27 @@ def train(base: Base, base_voter: Any, new: list[SourceViews], replace: bool = F
     acc_after = (
         float(np.mean([a == n for a, n in zip(after, names, strict=True)])) if names else 1.0
     )
-    calibrate(m, new, new_idx)
-    # new labels: leave one mesh out
+    # new labels: leave one mesh out (a refit per mesh), then the calibration views
     mesh_src = [(s, k) for s, k in zip(new, new_idx, strict=True) if s.planar_esf.shape[0]]
     by_label = Counter(s.label for s, _ in mesh_src)
     lomo: dict[str, dict[str, Any]] = {}
+    svcs: dict[int, Any] = {k: svc for k in new_idx}
+    for s, k in mesh_src:
+        if by_label[s.label] >= 2:
+            keep = m.sv_source != k
+            svcs[k] = _fit(m.sv_feat[keep], m.sv_label[keep], c, gamma)
+    calibrate(m, new, new_idx, svcs, osc)
     for s, k in mesh_src:
         if by_label[s.label] < 2:
             continue
-        keep = m.sv_source != k
-        svc_k = _fit(m.sv_feat[keep], m.sv_label[keep], c, gamma)
+        svc_k = svcs[k]
         pred = svc_k.predict(voter_features(s.planar_esf))
         d = lomo.setdefault(s.label, {"right": 0, "views": 0, "sets": 0, "sets_right": 0,
                                       "sets_doubtful": 0, "meshes": 0})  # fmt: skip
         d["right"] += int(np.sum(pred == m.classes.index(s.label)))
         d["views"] += int(pred.size)
         d["meshes"] += 1
-        doubtful, right = _lomo_sets(m, svc_k, s, k, threshold)
+        doubtful, right = _lomo_sets(m, svc_k, s, k, osc)
         d["sets"] += len(right)
         d["sets_right"] += int(sum(right))
         d["sets_doubtful"] += int(sum(doubtful))
@@ -269,7 +346,7 @@ def train(base: Base, base_voter: Any, new: list[SourceViews], replace: bool = F
     out = Base(
         m.classes, m.other, base.card, m.sv_feat[sv], m.sv_label[sv], m.sv_source[sv],
         m.ho_feat, m.ho_label, m.ho_source, m.m_cent, m.m_std, m.m_label, m.m_source,
-        m.cal_score, m.cal_label, m.cal_source, m.sources,
+        m.cal_score, m.cal_label, m.cal_source, m.sources, m.cal_novelty, m.cal_voter,
     )  # fmt: skip
     report = {
         "classes": m.classes,
