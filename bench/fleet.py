@@ -285,6 +285,7 @@ class SimRobot:
 
     def publish(self, view: Any, request: str) -> None:
         view.header.robot_id, view.header.sender_id = self.name, self.name
+        view.header.protocol = rc.header_t.PROTOCOL  # the recording's revision may be older
         view.header.seq, view.header.utime = self.seq, int(time.time() * 1e6)
         view.request_id = request
         self.seq += 1
@@ -367,8 +368,7 @@ async def run_row(robots: list[SimRobot], objects: list[list[Any]], pace_s: floa
             t += len(views) * pace_s
             k += 1
     await asyncio.gather(*tasks)
-    end = max(stats.last_result_s, t0 + duration_s)
-    return stats, end - t0
+    return stats, time.perf_counter() - t0  # the row's real length (CPU shares, views/s)
 
 
 def pct(values: list[float], q: float) -> float | None:
