@@ -261,6 +261,41 @@ class MissionConfig:
 
 
 @dataclass(frozen=True)
+class BatteryConfig:
+    """Watching the Create 2's charge (OI packets 25/26; 21 charging state) and docking.
+
+    enabled: between survey steps, exploration stations and objects, a charge below
+        low_fraction of the capacity sends the robot home with the OI's Seek Dock (143); it
+        waits there until resume_fraction, backs off the dock by undock_m and drives back to
+        where it stopped; the mission goes on from there (objects already visited, views
+        already sent are not repeated; a trip never splits an object's request, which the edge
+        would fuse after its view timeout without the rest).
+    dock_timeout_s / charge_timeout_s: robot seconds to reach the dock / to charge; past
+        either the mission fails with a BatteryError (exit 1), never a hang.
+    poll_s: wall seconds between battery reads while docking and charging.
+    """
+
+    enabled: bool = True
+    low_fraction: float = 0.2
+    resume_fraction: float = 0.9
+    dock_timeout_s: float = 300.0
+    charge_timeout_s: float = 14400.0
+    undock_m: float = 0.3
+    poll_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        _check(
+            0.0 < self.low_fraction < self.resume_fraction <= 1.0,
+            "battery.low_fraction",
+            "must satisfy 0 < low_fraction < resume_fraction <= 1",
+        )
+        _check(self.dock_timeout_s > 0, "battery.dock_timeout_s", "must be > 0")
+        _check(self.charge_timeout_s > 0, "battery.charge_timeout_s", "must be > 0")
+        _check(0.0 <= self.undock_m <= 1.0, "battery.undock_m", "must be in [0, 1]")
+        _check(0.001 <= self.poll_s <= 5.0, "battery.poll_s", "must be in [0.001, 5]")
+
+
+@dataclass(frozen=True)
 class ScanConfig:
     """The depth-derived scan (`agent.scan.depth_scan`).
 
@@ -494,6 +529,7 @@ class AgentConfig:
     survey: SurveyConfig = field(default_factory=SurveyConfig)
     explore: ExploreConfig = field(default_factory=ExploreConfig)
     mission: MissionConfig = field(default_factory=MissionConfig)
+    battery: BatteryConfig = field(default_factory=BatteryConfig)
     scan: ScanConfig = field(default_factory=ScanConfig)
     link: LinkConfig = field(default_factory=LinkConfig)
 

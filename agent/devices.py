@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+from agent.battery import BatteryState
 from agent.config import BaseConfig, CameraConfig
 from firmware_bridge.camera.base import DepthCamera, Intrinsics, Mount
 from firmware_bridge.oi.driver import Create2
@@ -36,6 +37,14 @@ class Create2Base:
 
     def stop(self) -> None:
         self.driver.stop()
+
+    def battery(self) -> BatteryState:
+        """The latest streamed charge / capacity (packets 25/26) and charging state (21)."""
+        s = self.driver.sensors
+        return BatteryState(s.charge_mah, s.capacity_mah, s.charging_state, int(s.mode))
+
+    def seek_dock(self) -> None:
+        self.driver.seek_dock()
 
     def close(self) -> None:
         self.driver.close()

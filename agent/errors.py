@@ -19,3 +19,7 @@ class LinkTimeout(AgentError):
 
 class MissionAborted(AgentError):
     """The mission was stopped (SIGTERM / shutdown) before it finished."""
+
+
+class BatteryError(AgentError):
+    """The robot did not reach its dock or did not charge within the configured bound."""

@@ -26,6 +26,7 @@ from typing import Protocol
 
 import numpy as np
 
+from agent.battery import DockingBase, DockingTrip, due
 from agent.config import AgentConfig
 from agent.errors import MissionAborted, PerceptionError
 from agent.explore import ExploreGrid
@@ -153,6 +154,8 @@ class Mission:
         )
         self.times: dict[str, float] = {}  # robot seconds per phase (wall s x time scale)
         self._t0 = time.monotonic()
+        self.dock: DockingBase | None = base if isinstance(base, DockingBase) else None
+        self._trips_at_start = 0
 
     def robot_s(self) -> float:
         """Robot seconds since the mission started (the base's time scale applied)."""
@@ -235,6 +238,36 @@ class Mission:
             log.warning("frame not segmented: %s", exc)
             return f"PerceptionError: {exc}"
 
+    # --- battery -------------------------------------------------------------------------------
+    def check_battery(self) -> None:
+        """At a safe point: if the charge is low, go home, charge, and come back to this pose
+        (`agent.battery`); the mission then goes on where it stopped."""
+        if self.dock is None or not due(self.dock.battery(), self.cfg.battery):
+            return
+        t_wall0 = time.monotonic()
+        back = self.base.pose()
+        prev_state = self.state
+        self.state = "docking"
+        self.counters["docking_trips"] += 1
+        trip = DockingTrip(self.dock, self.cfg.battery, self.robot_s, self.progress).run()
+        self.state = "undocking"
+        if self.cfg.battery.undock_m > 0:
+            self._move("undock", self.base.drive, -self.cfg.battery.undock_m)
+        here = self.base.pose()
+        planned = self.grid.path_to((here[0], here[1]), (back[0], back[1]))
+        path = planned[0] if planned is not None else ((back[0], back[1]),)
+        if not self._follow(tuple(path), "back from the dock"):
+            self.counters["dock_return_failures"] += 1
+        self._move("back from the dock", self.base.go_to, *back)
+        self._timed("dock", t_wall0)
+        log.info(
+            "battery: trip %d done (%.0f %% -> %.0f %%, %.1f s to the dock, %.1f s charging); "
+            "back at (%.2f, %.2f), resuming",
+            self.counters["docking_trips"], 100 * trip.left_at, 100 * trip.resumed_at,
+            trip.to_dock_s, trip.charge_s, back[0], back[1],
+        )  # fmt: skip
+        self.state = prev_state
+
     # --- survey --------------------------------------------------------------------------------
     def survey(self) -> list[Candidate]:
         t_wall0 = time.monotonic()
@@ -257,6 +290,7 @@ class Mission:
         """Turn in place through 360° in `survey.steps` captures, adding what is seen."""
         steps = self.cfg.survey.steps
         for i in range(steps):
+            self.check_battery()
             got = self._sense()
             self.counters["survey_frames"] += 1
             objs = got[2].objects if isinstance(got, tuple) else ()
@@ -285,6 +319,7 @@ class Mission:
             if self.robot_s() >= ex.budget_s:
                 why = f"budget {ex.budget_s:.0f} s spent"
                 break
+            self.check_battery()
             here = self.base.pose()
             goal = self.grid.next_goal((here[0], here[1]), visited=tuple(visited))
             if goal is None:
@@ -572,6 +607,7 @@ class Mission:
         self.run_id = self.base_run_id if self.runs == 1 else f"{self.base_run_id}.{self.runs}"
         self._t0 = time.monotonic()
         self.times.clear()
+        self._trips_at_start = self.counters["docking_trips"]
         cands = self.survey()
         self.known = list(cands)
         here = self.base.pose()
@@ -580,13 +616,17 @@ class Mission:
         else:
             order = visit_order(cands, (here[0], here[1]))
         t_visits = time.monotonic()
-        reports = [self.visit(c) for c in order]
+        reports = []
+        for c in order:
+            self.check_battery()  # between objects: a trip never splits an object's request
+            reports.append(self.visit(c))
         self._timed("visits", t_visits)
         self.state = "done"
         summary = {
             "mission_s": round(self.robot_s(), 1),
             "times_s": {k: round(v, 1) for k, v in sorted(self.times.items())},
             "candidates": len(cands),
+            "docking_trips": self.counters["docking_trips"] - self._trips_at_start,
             "views_sent": sum(v.status == "sent" for r in reports for v in r.views),
             "views_planned": sum(len(r.views) for r in reports),
             "counters": dict(sorted(self.counters.items())),

@@ -13,7 +13,7 @@ odometry frame, the agent's mission summary, bumps). Per room:
   own label of the results near it is right; a missed object counts as wrong;
 - **views_per_object**: views the agent sent / true objects; **public_calls**: results whose
   public-cloud stage ran; **bumps**: presses of the emulated bumper (truth, from the robot's log);
-  **docking_trips**: 0 (the battery work is not in yet);
+  **docking_trips**: returns to the dock on a low battery (the agent's mission summary);
 - **mission_s**: robot seconds from the agent's mission start to its end (wall × time scale:
   waiting on the edge counts at the same scale), split into survey (turns + exploration),
   drive, wait (acks, interims, results) as the agent measured them.
@@ -80,7 +80,7 @@ def score_room(truth: Mapping[str, Any], summary: Mapping[str, Any]) -> dict[str
         "results": len(results),
         "public_calls": sum(bool(r.get("public_called")) for r in results),
         "bumps": int(summary.get("bumps", 0)),
-        "docking_trips": 0,
+        "docking_trips": int(agent.get("docking_trips", 0)),
         "mission_s": float(agent.get("mission_s", 0.0)),
         "survey_s": float(times.get("survey", 0.0)),
         "drive_s": float(times.get("drive", 0.0)),

@@ -62,6 +62,10 @@ class Firmware:
     req_velocity: int = 0
     req_radius: int = 0
     battery_mah: float = 2500.0
+    battery_capacity_mah: float = 2696.0
+    charge_rate_ma: float = 1500.0  # on the dock, in Passive mode
+    dock_xy: tuple[float, float] = (0.0, 0.0)  # true position of the home base
+    seeking: bool = False  # Seek Dock (143) running: the firmware drives itself home
     _op: int | None = None
     _data: bytearray = field(default_factory=bytearray)
     _dist_mm: float = 0.0
@@ -104,7 +108,11 @@ class Firmware:
             self._set_mode(p.Mode.SAFE)
         elif op == o.FULL:
             self._set_mode(p.Mode.FULL)
-        elif op in (o.POWER, o.SPOT, o.CLEAN, o.MAX, o.SEEK_DOCK):
+        elif op == o.SEEK_DOCK:
+            self._set_mode(p.Mode.PASSIVE)
+            self.seeking = True
+            self.counters["seek_dock"] += 1
+        elif op in (o.POWER, o.SPOT, o.CLEAN, o.MAX):
             self._set_mode(
                 p.Mode.PASSIVE
             )  # cleaning behaviours are not modelled: the base stays put
@@ -156,6 +164,7 @@ class Firmware:
         return RESET_BANNER
 
     def _set_mode(self, mode: p.Mode) -> None:
+        self.seeking = False  # any mode command ends the docking behaviour
         if mode in (p.Mode.OFF, p.Mode.PASSIVE):
             self._set_wheels(0, 0)
         self.mode = mode
@@ -228,8 +237,14 @@ class Firmware:
             v[20] = int(self._angle_deg)
             self._angle_deg = 0.0
         current = -int(180 + 900 * (abs(b.v_left) + abs(b.v_right)))
-        v.update({17: 0, 18: 0, 21: 0, 22: int(14000 + 2400 * self.battery_mah / 2696.0),
-                  23: current, 24: 27, 25: int(self.battery_mah), 26: 2696, 35: int(self.mode),
+        cap = self.battery_capacity_mah
+        charging = self.charging
+        if charging:
+            current = int(self.charge_rate_ma)
+        state = (2 if self.battery_mah < cap else 3) if charging else 0
+        v.update({17: 0, 18: 0, 21: state, 22: int(14000 + 2400 * self.battery_mah / cap),
+                  23: current, 24: 27, 25: int(self.battery_mah), 26: int(cap),
+                  34: 2 if self.docked else 0, 35: int(self.mode),
                   36: self.song_number, 37: int(self.sim_time < self.song_until),
                   38: len(self.stream_ids), 39: self.req_velocity, 40: self.req_radius,
                   41: round(b.cmd_right * mm), 42: round(b.cmd_left * mm),
@@ -239,6 +254,37 @@ class Firmware:
         if 44 in need:
             v[44] = to_signed16(encoder_reading(b.ticks_right, self.model, self.rng))
         return v
+
+    # ---------------------------------------------------------------- battery and dock
+    @property
+    def docked(self) -> bool:
+        """On the home base: within 5 cm of the dock position."""
+        b = self.base
+        return math.hypot(b.x - self.dock_xy[0], b.y - self.dock_xy[1]) < 0.05
+
+    @property
+    def charging(self) -> bool:
+        """The real robot charges on the dock only while the OI is Passive (not Safe/Full)."""
+        return self.docked and not self.seeking and self.mode == p.Mode.PASSIVE
+
+    def _seek_step(self) -> None:
+        """The firmware's own drive home (the real robot follows the dock's IR beacons; here a
+        straight line: turn to face the dock, drive at <= 0.25 m/s steering onto it)."""
+        b = self.base
+        dx, dy = self.dock_xy[0] - b.x, self.dock_xy[1] - b.y
+        dist = math.hypot(dx, dy)
+        if dist < 0.03:
+            self._set_wheels(0, 0)
+            self.seeking = False
+            self.counters["docked"] += 1
+            return
+        err = math.remainder(math.atan2(dy, dx) - b.theta, math.tau)
+        if abs(err) > 0.2:
+            w = 150.0 if err > 0 else -150.0
+            self._set_wheels(w, -w)
+            return
+        v = 1000.0 * min(0.25, max(0.04, dist))
+        self._set_wheels(v + 300.0 * err, v - 300.0 * err)
 
     # ---------------------------------------------------------------- time
     def step(self, dt: float = p.STREAM_PERIOD_S) -> bytes:
@@ -253,10 +299,17 @@ class Firmware:
             # Safe mode: a wheel drop stops the motors and drops the OI to Passive.
             self._set_mode(p.Mode.PASSIVE)
             self.counters["safe_mode_trips"] += 1
+        if self.seeking:
+            self._seek_step()
         ds, dth = step(self.base, self.model, dt, self.rng)
         self._dist_mm += ds * 1000.0
         self._angle_deg += math.degrees(dth)
+        # drain (A x s / 3.6 = mAh): 0.18 A at rest, + 0.9 A per m/s of motion; charge on the dock
         self.battery_mah = max(0.0, self.battery_mah - (0.18 + 0.9 * abs(ds) / dt) * dt / 3.6)
+        if self.charging:
+            self.battery_mah = min(
+                self.battery_capacity_mah, self.battery_mah + self.charge_rate_ma / 1000 * dt / 3.6
+            )
         if not self.stream_ids or self.stream_paused or self.mode == p.Mode.OFF:
             return b""
         self.counters["frames_out"] += 1

@@ -76,7 +76,10 @@ class Create2Emulator:
     to the ground, 0..0.5. encoder_noise_ticks: jitter of every encoder reading, ticks ≥ 0.
     time_scale: emulated seconds per wall second (> 0). start_pose: true (x m, y m, theta rad).
     encoder_start: initial raw counts (left, right), 0..65535. link_path: where to put the
-    device symlink (default: a fresh temporary directory).
+    device symlink (default: a fresh temporary directory). battery_capacity_mah / battery_mah:
+    the battery's capacity and initial charge (packets 26 / 25; default a full 2696 mAh pack;
+    a small one makes a docking trip happen in a short test). charge_rate_ma: charging current
+    on the dock. dock_pose: true (x, y) of the home base (default: the start position).
     """
 
     def __init__(
@@ -90,6 +93,10 @@ class Create2Emulator:
         encoder_start: tuple[int, int] = (0, 0),
         wheel_accel_mps2: float = 1.0,
         link_path: str | None = None,
+        battery_capacity_mah: float = 2696.0,
+        battery_mah: float | None = None,
+        charge_rate_ma: float = 1500.0,
+        dock_pose: tuple[float, float] | None = None,
     ) -> None:
         if not time_scale > 0:
             raise ValueError("time_scale must be > 0")
@@ -101,7 +108,17 @@ class Create2Emulator:
         )
         base = BaseState(x=start_pose[0], y=start_pose[1], theta=start_pose[2])
         base.ticks_left, base.ticks_right = float(encoder_start[0]), float(encoder_start[1])
-        self._fw = Firmware(model=model, rng=np.random.default_rng(seed), base=base)
+        if not 0 < battery_capacity_mah <= 65535 or charge_rate_ma < 0:
+            raise ValueError("battery_capacity_mah must be in (0, 65535], charge_rate_ma >= 0")
+        self._fw = Firmware(
+            model=model,
+            rng=np.random.default_rng(seed),
+            base=base,
+            battery_mah=battery_capacity_mah if battery_mah is None else battery_mah,
+            battery_capacity_mah=battery_capacity_mah,
+            charge_rate_ma=charge_rate_ma,
+            dock_xy=dock_pose if dock_pose is not None else (start_pose[0], start_pose[1]),
+        )
         self._fault_rng = np.random.default_rng([seed, 1])
         self._lock = threading.RLock()
         self._tmpdir: str | None = None
@@ -208,6 +225,12 @@ class Create2Emulator:
         """Commanded (left, right) wheel speeds in m/s."""
         with self._lock:
             return (self._fw.base.cmd_left, self._fw.base.cmd_right)
+
+    def battery(self) -> tuple[float, float, bool]:
+        """(charge mAh, capacity mAh, docked) of the emulated battery."""
+        with self._lock:
+            fw = self._fw
+            return (fw.battery_mah, fw.battery_capacity_mah, fw.docked)
 
     def mode(self) -> p.Mode:
         with self._lock:

@@ -34,6 +34,12 @@ def full() -> bytes:
     return bytes([p.Opcode.FULL])
 
 
+def seek_dock() -> bytes:
+    """Seek Dock (143): the robot drives itself to its home base (OI goes Passive, where it
+    charges)."""
+    return bytes([p.Opcode.SEEK_DOCK])
+
+
 def stop_oi() -> bytes:
     """Stop (173): closes the OI; streams stop, the robot enters Off mode."""
     return bytes([p.Opcode.STOP])

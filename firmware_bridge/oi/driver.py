@@ -281,6 +281,16 @@ class Create2:
         self._write(data)
         self.clock.sleep(self.cfg.mode_delay_s)
 
+    def seek_dock(self) -> None:
+        """Seek Dock (143): the robot drives itself home and charges there (OI Passive).
+
+        The wheels are the firmware's until the next motion primitive, which re-enters the
+        configured mode (and so ends the docking behaviour and the charging)."""
+        self._require_up("seek_dock")
+        with self._cond:
+            self._wheels = (0, 0)
+        self._write(cmd.drive_direct(0, 0) + cmd.seek_dock())
+
     def set_baud(self, bps: int) -> None:
         """Baud (129): switch robot and host to `bps` (one of protocol.BAUD_CODES' rates)."""
         code = cmd.baud_code(bps)
