@@ -159,8 +159,10 @@ def plot(summary: dict[str, Any], more: dict[str, Any], path: Path) -> None:
         vals = [more[n][part] for n in names]
         a.bar(names, vals, bottom=bottom, label=part.split("_")[0])
         bottom = [x + y for x, y in zip(bottom, vals, strict=True)]
-    a.plot(names, [summary[n]["mission_s_per_object"] for n in names], "k_", ms=30,
-           label="mission")  # fmt: skip
+    rest = [
+        max(summary[n]["mission_s_per_object"] - b, 0.0) for n, b in zip(names, bottom, strict=True)
+    ]
+    a.bar(names, rest, bottom=bottom, label="other (capture, segment, encode)", color="0.7")
     a.set_ylabel("robot seconds per object")
     a.legend(fontsize=8)
     a.set_title("mission time per object")
