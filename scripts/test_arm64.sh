@@ -148,13 +148,24 @@ find "$RFS/work/robocloud" -name __pycache__ -prune -exec rm -rf {} +
 rm -rf "$RFS/work/robocloud/build" "$RFS/work/robocloud"/*.egg-info
 whl="/work/dist/$(basename "$(ls "$RFS"/work/dist/robocloud-*.whl)")"
 [ -x "$RFS/opt/venv/bin/python" ] || in_root python3 -m venv /opt/venv
-if ! in_root python -m pip install -q --only-binary=:all: pytest pytest-timeout hypothesis; then
-  say "FAILED: pip in the arm64 root could not install the test tools (PyPI unreachable?)"
-  exit 1
-fi
-if ! in_root python -m pip install -q --only-binary=:all: "$whl[agent]"; then
-  say "'.[agent]' does not install from wheels on arm64 (see scripts/check_arm_wheels.py)"
-  exit 1
+# pip's resolver runs under qemu too (minutes on a loaded machine): the dependencies are
+# installed again only when pyproject.toml changed since the root's venv last installed them
+# (a cold root always installs; `make test` resolves the aarch64 wheels on every run)
+deps_key="$(sha256sum "$HERE/pyproject.toml" | cut -c1-16)"
+marker="$RFS/opt/venv/.robocloud-deps-$deps_key"
+if [ -e "$marker" ]; then
+  say "'.[agent]' dependencies as installed for pyproject.toml $deps_key: only the project is reinstalled"
+else
+  if ! in_root python -m pip install -q --only-binary=:all: pytest pytest-timeout hypothesis; then
+    say "FAILED: pip in the arm64 root could not install the test tools (PyPI unreachable?)"
+    exit 1
+  fi
+  if ! in_root python -m pip install -q --only-binary=:all: "$whl[agent]"; then
+    say "'.[agent]' does not install from wheels on arm64 (see scripts/check_arm_wheels.py)"
+    exit 1
+  fi
+  rm -f "$RFS"/opt/venv/.robocloud-deps-*
+  touch "$marker"
 fi
 in_root python -m pip install -q --no-deps --force-reinstall "$whl"  # this tree's code
 for m in open3d onnxruntime sklearn; do
