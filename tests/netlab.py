@@ -20,8 +20,10 @@ Needs root, iproute2 (`ip`, `tc`) and nftables (`nft`): `unavailable()` says wha
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import uuid
@@ -90,7 +92,13 @@ class NetLab:
         return self
 
     def down(self) -> None:
+        """Remove both namespaces, first ending what still runs in them (e.g. the recognition
+        workers of an edge daemon killed with -9: orphans that would keep the namespace alive)."""
         for ns in (self.robot_ns, self.edge_ns):
+            pids = subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True)
+            for pid in pids.stdout.split():
+                with contextlib.suppress(OSError, ValueError):
+                    os.kill(int(pid), signal.SIGKILL)
             subprocess.run(["ip", "netns", "del", ns], capture_output=True, check=False)
 
     def __enter__(self) -> NetLab:
