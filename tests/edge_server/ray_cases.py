@@ -134,10 +134,12 @@ def test_a_killed_actor_is_rebuilt_and_every_request_answered_through_the_daemon
             assert robot.results[0].error_code == OK, robot.results[0].detail
             old = e.pool.worker_pids()
             assert len(old) == 2
+            # kill first, then send: on a quiet machine four small views were all answered
+            # before a kill after their acks, so no task ever met the dead actor
+            os.kill(old[0], signal.SIGKILL)
             for i in range(4):
                 robot.send(view_msg("rr", f"b{i}", 0, 1, views[1 + i]))
             await robot.wait(lambda: len(robot.acks) >= 3, 60, "acks")
-            os.kill(old[0], signal.SIGKILL)
             await robot.wait(lambda: e.service.state() == "degraded", 60, "degraded")
             assert e.service.status()["workers"]["state"] == "rebuilding"
             await robot.wait(lambda: len(robot.results) == 5, 240, "every result")
