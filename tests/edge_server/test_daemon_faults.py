@@ -80,10 +80,12 @@ def test_a_killed_worker_is_rebuilt_and_health_says_degraded_meanwhile(
             await robot.wait(lambda: len(robot.results) == 1, what="the first result")
             assert robot.results[0].error_code == OK
             (old_pid,) = worker_pids()
+            # kill first, then send: a kill after the acks raced the views (on a quiet CI
+            # machine all four could be answered before it, and 'degraded' never came)
+            os.kill(old_pid, signal.SIGKILL)
             for i in range(4):
                 robot.send(one_view("rw", f"b{i}", i))
             await robot.wait(lambda: len(robot.acks) >= 2, what="acks")
-            os.kill(old_pid, signal.SIGKILL)  # mid-run: b0 is being recognised or just was
             await robot.wait(lambda: e.service.state() == "degraded", 20, "degraded")
             status = e.service.status()
             assert status["workers"]["state"] == "rebuilding"
